@@ -252,10 +252,15 @@ def pi_plane_trace(criterion: Criterion, p, n_per_sextant=61):
     """Closed trace (x, y) of a criterion in the pi plane at mean stress p (Pa).
 
     The surface is isotropic, so the sextant computed for b in [0, 1] is repeated for the six
-    orderings of the principal stresses. NaN points (no failure state) are dropped.
+    orderings of the principal stresses. NaN points (no failure state) are dropped, except that
+    the Drucker-Prager circle is drawn in full even where it reaches tension (s3 < 0).
     """
     b = np.linspace(0.0, 1.0, n_per_sextant)
-    hi, mid, lo = criterion.failure_stresses(np.full_like(b, float(p)), b)
+    if criterion.name == "drucker_prager":  # a circle; drawn in full, tension included
+        t = criterion.params["M"] * float(p) / np.sqrt(1.0 - b + b * b)
+        hi, mid, lo = stress_state(float(p), b, t)
+    else:
+        hi, mid, lo = criterion.failure_stresses(np.full_like(b, float(p)), b)
     xs, ys = [], []
     for perm in ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)):
         axes = [None, None, None]

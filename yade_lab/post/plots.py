@@ -157,7 +157,7 @@ def plot_pi_plane(criteria, p, s1, s2, s3, path, title="deviatoric (pi) plane"):
     ax.set_xlabel("deviatoric plane coordinate (kPa)")
     ax.set_ylabel("deviatoric plane coordinate (kPa)")
     ax.set_title(f"{title}, p = {p * KPA:.0f} kPa")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     return _save(fig, path)
 
 
