@@ -187,3 +187,11 @@ def test_contract_table_matches_the_lab_contract():
     assert CONTRACT["triaxial"]["metadata"] == ("drainage", "confining_stress_kpa")
     assert CONTRACT["direct_shear"]["one_of"] == (("shear_displacement_mm", "shear_strain"),)
     assert CONTRACT["true_triaxial"]["columns"] == ("major_strain", "q_kpa")
+
+
+def test_quoted_header_is_accepted_and_semicolons_are_explained(tmp_path):
+    c = read_curve(write(tmp_path, TRIAXIAL.replace("axial_strain,q_kpa,p_kpa", '"axial_strain","q_kpa","p_kpa"')))
+    assert list(c.columns) == ["axial_strain", "q_kpa", "p_kpa"]
+    with pytest.raises(LabInputError) as err:
+        read_curve(write(tmp_path, TRIAXIAL.replace(",", ";"), "semi.csv"))
+    assert err.value.key == "header" and "commas" in err.value.rule

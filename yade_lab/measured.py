@@ -250,7 +250,10 @@ def read_curve(path, kind=None) -> Curve:
             continue
         cells = [c.strip() for c in stripped.split(",")]
         if header is None:
-            header = cells
+            header = [c.strip('"').strip() for c in cells]
+            if len(header) == 1 and (";" in header[0] or "\t" in header[0]):
+                raise LabInputError(file, "header", f"columns must be separated by commas, not ';' or tabs "
+                                    f"(line {lineno})")
             seen = set()
             for i, name in enumerate(header):
                 if not name:
