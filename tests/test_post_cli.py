@@ -42,7 +42,7 @@ def test_main_writes_json_and_plots(tmp_path, series_files):
     tx = result["series"]["triaxial"]
     assert tx["critical_state"]["phi_deg"] == pytest.approx(30.0, abs=0.5)
     assert tx["peak"]["phi_deg"] == pytest.approx(36.0, abs=1.0)
-    assert tx["peak"]["n"] == 3 and tx["tests_without_peak"] == []
+    assert tx["peak"]["n"] == 3 and tx["tests_without_peak"] == [] and tx["tests_end_state_not_steady"] == []
 
     ds = result["series"]["direct_shear"]
     env = ds["end"]["envelope"]

@@ -265,6 +265,8 @@ def _triaxial_series(items, out, notes, plots_done):
         fit["points_q_kpa"] = (q / KPA).tolist()
         series[mode_key] = fit
     series["tests_without_peak"] = [lab for lab, res, _ in items if not res["peak"]["has_peak"]]
+    # the end state is a critical state only where it is steady (see states.end_state)
+    series["tests_end_state_not_steady"] = [lab for lab, res, _ in items if not res["critical_state"]["steady"]]
     _plot("triaxial_q_axial_strain.png", plots.plot_curves,
           [(lab, st["eps_a"], st["q"]) for lab, _, st in items], "axial strain (%)", "deviator stress q (kPa)",
           out=out, plots_done=plots_done, notes=notes, x_scale=100, y_scale=1e-3, title="triaxial tests")

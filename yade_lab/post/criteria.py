@@ -29,10 +29,9 @@ import numpy as np
 from scipy import optimize
 
 from yade_lab.errors import LabInputError
-from yade_lab.post._checks import ARRAY, arrays, as_array, at_least
+from yade_lab.post._checks import ARRAY, arrays, as_array
 from yade_lab.post.fitting import line_through_origin, straight_line
-from yade_lab.post.invariants import (SQRT3, b_value, deviator_stress, friction_angle_mobilised,
-                                      mean_stress, stress_invariants)
+from yade_lab.post.invariants import b_value, deviator_stress, friction_angle_mobilised, mean_stress
 
 ATMOSPHERIC_PRESSURE = 101.325e3  # Pa
 CRITERIA = ("drucker_prager", "mohr_coulomb", "matsuoka_nakai", "lade_duncan", "lade")
