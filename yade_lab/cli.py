@@ -1,0 +1,75 @@
+"""The lab's command line: ``yade-lab <command> ...`` (``bin/yade-lab``)."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from .errors import LabError, LabInputError
+
+
+def _cmd_run(a):
+    from .lab import build_specs, parse_sets, print_summary, run_series
+    specs = build_specs(a.experiment, a.material, parse_sets(a.set), quick=a.quick, seed=a.seed)
+    summary = run_series(specs, a.out, jobs=a.jobs)
+    print_summary(summary, a.out)
+    return 0 if not summary["failed"] else 1
+
+
+def _cmd_post(a):
+    from .post import cli as post_cli
+    res = post_cli.main(a.files, a.out)
+    print(f"post-processed {len(a.files)} file(s): {os.path.join(os.path.abspath(a.out), 'post.json')}")
+    return 0 if res is not None else 1
+
+
+def _cmd_batch(a):
+    from .batch_table import run_table
+    return run_table(a.table, a.out, jobs=a.jobs, quick=a.quick)
+
+
+def _cmd_bench(a):
+    from .bench import main as bench_main
+    return bench_main(a.out, quick=a.quick, which=a.which)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="yade-lab", description="virtual geotechnical laboratory on YADE")
+    sub = ap.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="one run or the series of one experiment")
+    r.add_argument("experiment")
+    r.add_argument("--out", required=True)
+    r.add_argument("--material", default=None, help="material card (default: the experiment's shipped card)")
+    r.add_argument("--set", action="append", default=[], help="test parameters as 'name=value ...'")
+    r.add_argument("--quick", action="store_true", help="small specimen (about a minute)")
+    r.add_argument("--seed", type=int, default=1)
+    r.add_argument("--jobs", type=int, default=None, help="parallel jobs (default: cores)")
+    r.set_defaults(func=_cmd_run)
+    p = sub.add_parser("post", help="post-process contract CSV files or run files")
+    p.add_argument("files", nargs="+")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_cmd_post)
+    b = sub.add_parser("batch", help="run a yade-batch parameter table with the lab's own parallel runner")
+    b.add_argument("table")
+    b.add_argument("--out", required=True)
+    b.add_argument("--jobs", type=int, default=None)
+    b.add_argument("--quick", action="store_true")
+    b.set_defaults(func=_cmd_batch)
+    be = sub.add_parser("bench", help="benchmarks: lab against a bare YADE loop")
+    be.add_argument("--out", default="results/bench")
+    be.add_argument("--quick", action="store_true")
+    be.add_argument("--which", default="all")
+    be.set_defaults(func=_cmd_bench)
+    a = ap.parse_args(argv)
+    try:
+        return a.func(a)
+    except LabInputError as exc:
+        print(f"yade-lab: input error: {exc}", file=sys.stderr)
+        return 2
+    except LabError as exc:
+        print(f"yade-lab: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,92 @@
+"""Engine helpers shared by the experiments: stepping in chunks, stress from contacts, energy, checks.
+
+The lab never puts Python in YADE's per-step loop: it advances the scene with ``O.run(n, True)``
+in chunks and samples between chunks, so a lab run costs the same per step as a bare YADE loop.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from . import load_yade
+from ..errors import RunFailed
+
+
+def mat3_to_np(m) -> np.ndarray:
+    return np.array([[float(m[i, j]) for j in range(3)] for i in range(3)])
+
+
+def contact_stress_tensor(volume: float, first_sphere_id: int = 0) -> np.ndarray:
+    """Love-Weber stress (Pa, YADE sign: compression negative) of the spheres from their contact forces.
+
+    sigma = (1/V) sum over spheres b, contacts c of f_c^b (x) (x_c - x_b), which counts wall contacts
+    with their true lever arm (YADE's ``getStress`` uses centre-to-centre branch vectors, wrong for walls).
+    """
+    Y = load_yade()
+    O = Y.O
+    tensors = Y.utils.bodyStressTensors()
+    total = np.zeros((3, 3))
+    for b in O.bodies:
+        if b is None or b.id < first_sphere_id or not isinstance(b.shape, Y.Sphere):
+            continue
+        vol = 4.0 / 3.0 * math.pi * b.shape.radius ** 3
+        total += mat3_to_np(tensors[b.id]) * vol
+    return total / volume
+
+
+def energy_snapshot(law) -> dict:
+    """Energies (J) from YADE's tracker: elastic, friction (incl. rolling), damping, kinetic."""
+    Y = load_yade()
+    O = Y.O
+    e = O.energy
+    keys = e.keys()
+    friction = sum(e[k] for k in keys if k in ("shearDissip", "normalDissip", "bendingDissip", "twistDissip"))
+    damping = e["nonviscDamp"] if "nonviscDamp" in keys else 0.0
+    return {"elastic_energy": float(law.elasticEnergy()), "friction_dissipation": float(friction),
+            "damping_dissipation": float(damping), "kinetic_energy": float(Y.utils.kineticEnergy())}
+
+
+def check_finite(stage: str, probe_ids=None) -> None:
+    """Stop with a named cause if positions or forces became NaN (numerical instability)."""
+    Y = load_yade()
+    O = Y.O
+    ub = Y.utils.unbalancedForce()
+    ke = Y.utils.kineticEnergy()
+    if not (math.isfinite(ub) or O.interactions.countReal() == 0) or not math.isfinite(ke):
+        raise RunFailed("numerical_instability", f"NaN force or kinetic energy during {stage} at step {O.iter}: "
+                                                 "reduce the time step (timestep_safety) or the loading rate")
+
+
+class Stopwatch:
+    """Wall time per stage (s)."""
+
+    def __init__(self):
+        self.stages = {}
+        self._t = None
+        self._name = None
+
+    def start(self, name):
+        self.stop()
+        self._name, self._t = name, time.perf_counter()
+
+    def stop(self):
+        if self._name is not None:
+            self.stages[self._name] = self.stages.get(self._name, 0.0) + time.perf_counter() - self._t
+        self._name = None
+
+    @property
+    def total(self):
+        return sum(self.stages.values())
+
+
+def shear_rate_for_inertial_number(inertial_number: float, diameter: float, density: float, pressure: float) -> float:
+    """Strain rate (1/s) giving inertial number I = rate * d * sqrt(rho / p)."""
+    return inertial_number / (diameter * math.sqrt(density / pressure))
+
+
+def inertial_number(rate: float, diameter: float, density: float, pressure: float) -> float:
+    if pressure <= 0:
+        return float("inf")
+    return abs(rate) * diameter * math.sqrt(density / pressure)

@@ -1,0 +1,432 @@
+"""Triaxial test in YADE: walled cuboid (TriaxialStressController) or periodic cell.
+
+Stages (each recorded in the run's provenance with its steps and wall time):
+
+1. ``prepare``: a seeded random cloud of spheres (``makeCloud``) in a loose box, isotropically
+   compressed by servo walls (or the periodic cell) to the preconsolidation stress with the card's
+   friction, until every principal stress is within ``servo_tolerance`` of its target and the
+   unbalanced force is below ``unbalanced_tolerance``. The prepared scene is cached on disk
+   (keyed by the hash of everything that determines it), so every OCR of a series shears the same
+   specimen.
+2. ``consolidate``: servo to the confining stress (unloading for OCR > 1), same convergence rule.
+3. ``bond``: bonds form on every particle contact present now, with the current forces as their
+   reference (YADE's ``setCohesionNow``), when the card has a bond strength.
+4. ``shear``: axial strain at a rate from the target inertial number; undrained = constant volume
+   (lateral walls move at minus half the axial log-strain rate, or a traceless velocity gradient in
+   the periodic cell), drained = lateral stresses held by the servo.
+
+Axes: YADE's y axis is vertical (axial); x and z are lateral.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+
+import numpy as np
+
+from . import load_yade, yade_version
+from .common import (Stopwatch, check_finite, contact_stress_tensor, energy_snapshot, inertial_number,
+                     shear_rate_for_inertial_number)
+from .contact import (BondBook, critical_timestep, interaction_loop, make_particle_material,
+                      make_wall_material, particle_density, radius_of)
+from ..errors import RunFailed
+from ..spec import canonical_json
+
+N_WALLS = 6
+CHUNK = 200  # steps between servo convergence checks
+
+
+def vessel_geometry(params) -> dict:
+    """Specimen box (m) of the run: a square cuboid of the vessel's volume, scaled to the particle count.
+
+    The paper's vessel is a 71 x 142 mm cylinder holding 5,155 spheres; a run with fewer particles keeps
+    the same solid fraction and aspect ratio in a proportionally smaller box.
+    """
+    d, h = params["vessel_diameter"], params["vessel_height"]
+    scale = (params["n_particles"] / params["reference_particles"]) ** (1.0 / 3.0)
+    side = math.sqrt(math.pi) * d / 2.0 * scale
+    return {"side": side, "height": h * scale, "volume": side * side * h * scale}
+
+
+def _prep_key(card, params, seed) -> str:
+    from ..experiments.clay_triaxial import PREPARATION_KEYS as keys
+    blob = canonical_json({"card": card.to_dict(), "params": {k: params[k] for k in keys}, "seed": seed,
+                           "yade": yade_version(), "prep_version": 2})
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+class TriaxialCell:
+    """Wraps the boundary (walls + TriaxialStressController, or periodic cell) behind one interface."""
+
+    def __init__(self, periodic: bool):
+        self.periodic = periodic
+        self.ctrl = None
+
+    # --- measurement -------------------------------------------------------------------------
+    def dims(self) -> np.ndarray:
+        Y = load_yade()
+        if self.periodic:
+            h = Y.O.cell.hSize
+            return np.array([h[0, 0], h[1, 1], h[2, 2]])
+        c = self.ctrl
+        return np.array([c.width, c.height, c.depth])
+
+    def volume(self) -> float:
+        return float(np.prod(self.dims()))
+
+    def boundary_stress(self) -> np.ndarray:
+        """Principal stresses (Pa, compression positive) measured on the boundary, axes x, y, z."""
+        Y = load_yade()
+        if self.periodic:
+            s = Y.utils.getStress()
+            return -np.array([s[0, 0], s[1, 1], s[2, 2]])
+        c = self.ctrl
+        # stress(id) is the wall's normal stress in YADE's sign (compression negative) for both walls of an axis
+        sx = -0.5 * (c.stress(c.wall_left_id)[0] + c.stress(c.wall_right_id)[0])
+        sy = -0.5 * (c.stress(c.wall_bottom_id)[1] + c.stress(c.wall_top_id)[1])
+        sz = -0.5 * (c.stress(c.wall_back_id)[2] + c.stress(c.wall_front_id)[2])
+        return np.array([sx, sy, sz])
+
+    def contact_stress(self) -> np.ndarray:
+        """Principal-axis stresses (Pa, compression positive) from the contact stress tensor."""
+        t = contact_stress_tensor(self.volume(), first_sphere_id=0 if self.periodic else N_WALLS)
+        return -np.diag(t).copy()
+
+    def external_work(self) -> float:
+        return float(self.ctrl.externalWork) if self.ctrl is not None else 0.0
+
+    # --- control -----------------------------------------------------------------------------
+    def servo(self, stress_pa: float, max_strain_rate: float):
+        """Isotropic stress target (Pa, compression positive)."""
+        Y = load_yade()
+        if self.periodic:
+            self.ctrl.stressMask = 7
+            self.ctrl.goal = Y.Vector3(-stress_pa, -stress_pa, -stress_pa)
+            self.ctrl.maxStrainRate = Y.Vector3(max_strain_rate, max_strain_rate, max_strain_rate)
+        else:
+            c = self.ctrl
+            c.stressMask = 7
+            c.goal1 = c.goal2 = c.goal3 = -stress_pa
+            c.max_vel = max_strain_rate * float(max(self.dims()))
+
+    def shear(self, drainage: str, rate: float, confining_pa: float):
+        """Start axial compression at strain rate ``rate`` (1/s, positive)."""
+        Y = load_yade()
+        if self.periodic:
+            if drainage == "undrained":
+                self.ctrl.dead = True
+                Y.O.cell.velGrad = Y.Matrix3(0.5 * rate, 0, 0, 0, -rate, 0, 0, 0, 0.5 * rate)
+            else:
+                self.ctrl.stressMask = 5
+                self.ctrl.goal = Y.Vector3(-confining_pa, -10.0, -confining_pa)
+                self.ctrl.maxStrainRate = Y.Vector3(10 * rate, rate, 10 * rate)
+        else:
+            c = self.ctrl
+            c.strainDamping = 0.0  # the rate is imposed at once, identically on all axes: volume is held exactly
+            if drainage == "undrained":
+                c.stressMask = 0
+                c.goal1 = c.goal3 = 0.5 * rate
+                c.goal2 = -rate
+            else:
+                c.stressMask = 5
+                c.goal1 = c.goal3 = -confining_pa
+                c.goal2 = -rate
+
+
+def _build_scene(card, params, seed, periodic):
+    Y = load_yade()
+    O = Y.O
+    O.reset()
+    geo = vessel_geometry(params)
+    r = radius_of(card)
+    n = int(params["n_particles"])
+    solid_fraction_vessel = n * 4.0 / 3.0 * math.pi * r ** 3 / geo["volume"]
+    rho = particle_density(card, solid_fraction_vessel)
+    grow = (solid_fraction_vessel / params["cloud_solid_fraction"]) ** (1.0 / 3.0)
+    lx, ly = geo["side"] * grow, geo["height"] * grow
+    sp = Y.pack.SpherePack()
+    spread = 0.0
+    if card["size_ratio"] > 1:
+        spread = (card["size_ratio"] - 1) / (card["size_ratio"] + 1)
+    mat = make_particle_material(card, rho, r)
+    O.materials.append(mat)
+    cell = TriaxialCell(periodic)
+    if periodic:
+        O.periodic = True
+        O.cell.hSize = Y.Matrix3(lx, 0, 0, 0, ly, 0, 0, 0, lx)
+        got = sp.makeCloud((0, 0, 0), (lx, ly, lx), rMean=r, rRelFuzz=spread, num=n, periodic=True, seed=seed)
+    else:
+        wmat = make_wall_material(card)
+        O.materials.append(wmat)
+        walls = Y.utils.aabbWalls([Y.Vector3(0, 0, 0), Y.Vector3(lx, ly, lx)], thickness=0.1 * lx, material=wmat)
+        O.bodies.append(walls)
+        got = sp.makeCloud((0, 0, 0), (lx, ly, lx), rMean=r, rRelFuzz=spread, num=n, seed=seed)
+    if got != n:
+        raise RunFailed("generation_failed", f"makeCloud placed {got} of {n} spheres: lower cloud_solid_fraction")
+    sp.toSimulation(material=mat)
+    pressure = params["preconsolidation_kpa"] * 1e3
+    max_rate = shear_rate_for_inertial_number(params["prepare_inertial_number"], 2 * r, rho, pressure)
+    if periodic:
+        ctrl = Y.PeriTriaxController(label="servo", dynCell=False, stressMask=7, relStressTol=0.1, maxUnbalanced=10,
+                                     goal=Y.Vector3(-pressure, -pressure, -pressure), globUpdate=5)
+    else:
+        ctrl = Y.TriaxialStressController(label="servo", internalCompaction=False, stressMask=7, thickness=0.1 * lx,
+                                          stressDamping=0.25, strainDamping=0.99)
+    O.engines = [Y.ForceResetter(),
+                 Y.InsertionSortCollider([Y.Bo1_Sphere_Aabb(), Y.Bo1_Box_Aabb()], label="collider"),
+                 interaction_loop(card), ctrl,
+                 Y.NewtonIntegrator(damping=params["prepare_damping"], label="newton")]
+    cell.ctrl = ctrl
+    O.dt = 1e-12
+    O.run(1, True)  # lets the controller measure the box before its wall speed is set
+    dt_scale = critical_timestep(card, rho, r * (1 - spread), bonded=True)
+    O.dt = params["timestep_safety"] * dt_scale
+    O.trackEnergy = True
+    return cell, rho
+
+
+def servo_to(cell, stress_pa, params, stage, max_rate, log):
+    """Run the servo until every stress is within tolerance and the packing is in equilibrium."""
+    Y = load_yade()
+    O = Y.O
+    cell.servo(stress_pa, max_rate)
+    budget = int(params["servo_step_budget"])
+    start = O.iter
+    tol = params["servo_tolerance"]
+    ub_tol = params["unbalanced_tolerance"]
+    while True:
+        O.run(CHUNK, True)
+        check_finite(stage)
+        s = cell.boundary_stress()
+        err = float(np.max(np.abs(s / stress_pa - 1.0)))
+        ub = Y.utils.unbalancedForce()
+        if err < tol and ub < ub_tol:
+            return {"steps": O.iter - start, "stress_error": err, "unbalanced_force": ub,
+                    "stress_kpa": (s / 1e3).tolist(), "target_kpa": stress_pa / 1e3}
+        stalled = O.iter - start > budget // 4 and err > 0.99 and O.interactions.countReal() == 0
+        if O.iter - start > budget or stalled:
+            raise RunFailed("servo_not_converged",
+                            f"{stage}: stress error {err:.3g} (tolerance {tol}) and unbalanced force {ub:.3g} "
+                            f"(tolerance {ub_tol}) after {O.iter - start} steps: raise servo_step_budget, or "
+                            f"the tolerances, or check that the card can carry {stress_pa / 1e3:g} kPa")
+        if log and (O.iter - start) % (CHUNK * 25) == 0:
+            log(f"  {stage}: step {O.iter - start}, stress error {err:.3f}, unbalanced {ub:.3f}")
+
+
+def prepare(card, params, seed, cache_dir, log=None):
+    """Build (or load from the cache) the specimen preconsolidated isotropically. Returns info dict."""
+    Y = load_yade()
+    O = Y.O
+    periodic = params["specimen"] == "periodic"
+    key = _prep_key(card, params, seed)
+    path = os.path.join(cache_dir, f"specimen-{key}.yade.gz") if cache_dir else None
+    meta_path = path + ".json" if path else None
+    if path and os.path.exists(path) and os.path.exists(meta_path):
+        O.reset()
+        O.load(path)
+        with open(meta_path) as fh:
+            info = json.load(fh)
+        info["cached"] = True
+        cell = TriaxialCell(periodic)
+        cell.ctrl = [e for e in O.engines if e.label == "servo"][0]
+        return cell, info
+    t0 = time.perf_counter()
+    cell, rho = _build_scene(card, params, seed, periodic)
+    pressure = params["preconsolidation_kpa"] * 1e3
+    r = radius_of(card)
+    max_rate = shear_rate_for_inertial_number(params["prepare_inertial_number"], 2 * r, rho, pressure)
+    conv = servo_to(cell, pressure, params, "prepare", max_rate, log)
+    info = {"key": key, "density": rho, "dt": O.dt, "steps": O.iter, "wall_time_s": time.perf_counter() - t0,
+            "dims_m": cell.dims().tolist(), "porosity": 1 - _solid_volume() / cell.volume(),
+            "convergence": conv, "particles": _n_spheres(), "cached": False}
+    if path:
+        os.makedirs(cache_dir, exist_ok=True)
+        tmp = path + f".{os.getpid()}.part.yade.gz"
+        O.save(tmp)
+        os.replace(tmp, path)
+        from ..fileio import atomic_write_json
+        atomic_write_json(meta_path, info)
+    return cell, info
+
+
+def _solid_volume():
+    Y = load_yade()
+    return sum(4.0 / 3.0 * math.pi * b.shape.radius ** 3 for b in Y.O.bodies if isinstance(b.shape, Y.Sphere))
+
+
+def _n_spheres():
+    Y = load_yade()
+    return sum(1 for b in Y.O.bodies if isinstance(b.shape, Y.Sphere))
+
+
+def run_triaxial(card, params, seed, cache_dir=None, log=None) -> dict:
+    """One consolidated triaxial test. Returns {'series', 'units', 'checks', 'stages', 'info'} (SI)."""
+    Y = load_yade()
+    O = Y.O
+    watch = Stopwatch()
+    watch.start("prepare")
+    cell, prep = prepare(card, params, seed, cache_dir, log)
+    law = [f for e in O.engines if isinstance(e, Y.InteractionLoop) for f in e.lawDispatcher.functors][0]
+    rho = prep["density"]
+    r = radius_of(card)
+    d = 2 * r
+    confining = params["confining_kpa"] * 1e3
+    precons = params["preconsolidation_kpa"] * 1e3
+    if confining > precons * (1 + 1e-9):
+        raise RunFailed("bad_protocol", f"confining_kpa {confining / 1e3:g} exceeds preconsolidation_kpa "
+                                        f"{precons / 1e3:g}: OCR must be >= 1")
+    stage_steps = {"prepare": prep["steps"]}
+    # ---- consolidation (unloading to the confining stress)
+    watch.start("consolidate")
+    it0 = O.iter
+    max_rate = shear_rate_for_inertial_number(params["prepare_inertial_number"], d, rho, confining)
+    conv = servo_to(cell, confining, params, "consolidate", max_rate, log)
+    stage_steps["consolidate"] = O.iter - it0
+    checks = {"servo": {"target_kpa": confining / 1e3, "stress_kpa": conv["stress_kpa"],
+                        "relative_error": conv["stress_error"], "tolerance": params["servo_tolerance"],
+                        "ok": conv["stress_error"] < params["servo_tolerance"]}}
+    wall = cell.boundary_stress()
+    contact = cell.contact_stress()
+    rel = float(np.max(np.abs(contact - wall)) / np.mean(wall))
+    stress_checks = [{"stage": "consolidated", "wall_kpa": (wall / 1e3).tolist(),
+                      "contact_kpa": (contact / 1e3).tolist(), "relative_difference": rel}]
+    # ---- bonds
+    watch.start("bond")
+    bonds = BondBook(card, 0 if cell.periodic else N_WALLS)
+    formed = bonds.form()
+    if card.has_bonds:
+        O.dt = params["timestep_safety"] * critical_timestep(card, rho, r * _min_radius_ratio(card), bonded=True)
+    # ---- shear (the card's damping from here on; preparation used the numerical prepare_damping)
+    watch.start("shear")
+    [e for e in O.engines if isinstance(e, Y.NewtonIntegrator)][0].damping = card["damping"]
+    rate = shear_rate_for_inertial_number(params["inertial_number"], d, rho, confining)
+    eps_max = params["axial_strain_max"]
+    total_steps = int(math.ceil(math.log(1.0 / (1.0 - eps_max)) / rate / O.dt))
+    n_rec = int(params["records"])
+    chunk = max(1, total_steps // n_rec)
+    dims0 = cell.dims()
+    vol0 = cell.volume()
+    vs = _solid_volume()
+    e0 = energy_snapshot(law)
+    cell.shear(params["drainage"], rate, confining)
+    rows = []
+    it0 = O.iter
+    t_shear = time.perf_counter()
+    n_stress_checks = 5
+    next_check = 1
+    w_acc = 0.0
+    while True:
+        dims = cell.dims()
+        eps = 1.0 - dims / dims0  # engineering strains, compression positive
+        s = cell.boundary_stress()
+        p = float(np.mean(s))
+        en = energy_snapshot(law)
+        if rows:
+            # boundary work V sigma : d(ln L) by the trapezoid rule between records (compression positive)
+            prev = rows[-1]
+            s_mid = 0.5 * (s + np.array([prev["sigma_x"], prev["sigma_axial"], prev["sigma_z"]]))
+            v_mid = 0.5 * (float(np.prod(dims)) + prev_volume)
+            w_acc += -v_mid * float(np.dot(s_mid, np.log(dims / prev_dims)))
+        prev_dims, prev_volume = dims, float(np.prod(dims))
+        work = w_acc
+        rows.append({
+            "axial_strain": eps[1], "strain_x": eps[0], "strain_z": eps[2],
+            "volumetric_strain": 1.0 - cell.volume() / vol0,
+            "sigma_x": s[0], "sigma_axial": s[1], "sigma_z": s[2],
+            "p": p, "q": float(s[1] - 0.5 * (s[0] + s[2])),
+            "void_ratio": cell.volume() / vs - 1.0,
+            "coordination": float(Y.utils.avgNumInteractions()),
+            "intact_bonds": float(bonds.update()), "broken_bonds": float(bonds.broken),
+            "unbalanced_force": float(Y.utils.unbalancedForce()),
+            "inertial_number": inertial_number(rate, d, rho, max(p, 1.0)),
+            "boundary_work": work,
+            "elastic_energy": en["elastic_energy"] - e0["elastic_energy"],
+            "friction_dissipation": en["friction_dissipation"] - e0["friction_dissipation"],
+            "damping_dissipation": en["damping_dissipation"] - e0["damping_dissipation"],
+            "kinetic_energy": en["kinetic_energy"] - e0["kinetic_energy"],
+            "step": float(O.iter - it0), "time": float((O.iter - it0) * O.dt),
+        })
+        if eps[1] >= eps_max - 1e-12 or O.iter - it0 >= total_steps:
+            break
+        if eps[1] >= next_check * eps_max / n_stress_checks and next_check < n_stress_checks:
+            next_check += 1
+            contact = cell.contact_stress()
+            stress_checks.append({"stage": f"shear {eps[1]:.3f}", "wall_kpa": (s / 1e3).tolist(),
+                                  "contact_kpa": (contact / 1e3).tolist(),
+                                  "relative_difference": float(np.max(np.abs(contact - s)) / max(p, 1.0))})
+        O.run(min(chunk, total_steps - (O.iter - it0)), True)
+        check_finite("shear")
+        if log and len(rows) % 25 == 0:
+            log(f"  shear: axial strain {eps[1]:.4f}, q {rows[-1]['q'] / 1e3:.1f} kPa, p {p / 1e3:.1f} kPa")
+    shear_wall = time.perf_counter() - t_shear
+    stage_steps["shear"] = O.iter - it0
+    watch.stop()
+    series = {k: np.array([row[k] for row in rows]) for k in rows[0]}
+    checks.update(_shear_checks(series, params, stress_checks, card))
+    units = {"axial_strain": "-", "strain_x": "-", "strain_z": "-", "volumetric_strain": "-", "sigma_x": "Pa",
+             "sigma_axial": "Pa", "sigma_z": "Pa", "p": "Pa", "q": "Pa", "void_ratio": "-", "coordination": "-",
+             "intact_bonds": "-", "broken_bonds": "-", "unbalanced_force": "-", "inertial_number": "-",
+             "boundary_work": "J", "elastic_energy": "J", "friction_dissipation": "J", "damping_dissipation": "J",
+             "kinetic_energy": "J", "step": "-", "time": "s"}
+    info = {"preparation": prep, "bonds_formed": formed, "shear_rate_per_s": rate, "dt_s": O.dt,
+            "stage_steps": stage_steps, "stage_wall_time_s": watch.stages, "particles": _n_spheres(),
+            "shear_particle_steps_per_s": _n_spheres() * stage_steps["shear"] / max(shear_wall, 1e-9),
+            "dims_at_shear_start_m": dims0.tolist(), "void_ratio_at_shear_start": vol0 / vs - 1.0}
+    return {"series": series, "units": units, "checks": checks, "info": info}
+
+
+def _min_radius_ratio(card):
+    if card["size_ratio"] > 1:
+        return 1 - (card["size_ratio"] - 1) / (card["size_ratio"] + 1)
+    return 1.0
+
+
+def _shear_checks(series, params, stress_checks, card) -> dict:
+    out = {}
+    ev = np.abs(series["volumetric_strain"])
+    if params["drainage"] == "undrained":
+        out["constant_volume"] = {"max_abs_volumetric_strain": float(ev.max()), "tolerance": 1e-3,
+                                  "ok": bool(ev.max() <= 1e-3)}
+    else:
+        lateral = 0.5 * (series["sigma_x"] + series["sigma_z"]) / (params["confining_kpa"] * 1e3)
+        err = float(np.max(np.abs(lateral[1:] - 1.0))) if len(lateral) > 1 else 0.0
+        out["confining_held"] = {"max_relative_error": err, "tolerance": params["servo_tolerance"] * 5,
+                                 "ok": err <= params["servo_tolerance"] * 5}
+    worst = max(c["relative_difference"] for c in stress_checks)
+    out["wall_vs_contact_stress"] = {"points": stress_checks, "max_relative_difference": worst,
+                                     "tolerance": 0.05, "ok": bool(worst <= 0.05)}
+    inertial = series["inertial_number"][1:]
+    ub = series["unbalanced_force"][1:]
+    ok_i = bool(np.median(inertial) <= 10 * params["inertial_number"]) if len(inertial) else True
+    quasi = {"target_inertial_number": params["inertial_number"],
+             "median_inertial_number": float(np.median(inertial)) if len(inertial) else None,
+             "max_inertial_number": float(np.max(inertial)) if len(inertial) else None,
+             "median_unbalanced_force": float(np.median(ub)) if len(ub) else None,
+             "unbalanced_tolerance": params["quasi_static_unbalanced"]}
+    quasi["ok"] = bool(ok_i and (quasi["median_unbalanced_force"] or 0) <= params["quasi_static_unbalanced"])
+    out["quasi_static"] = quasi
+    w = series["boundary_work"][-1]
+    stored = (series["elastic_energy"][-1] + series["friction_dissipation"][-1]
+              + series["damping_dissipation"][-1] + series["kinetic_energy"][-1])
+    residual = w - stored
+    scale = max(abs(w), 1e-30)
+    energy = {"boundary_work_J": float(w), "elastic_J": float(series["elastic_energy"][-1]),
+              "friction_J": float(series["friction_dissipation"][-1]),
+              "damping_J": float(series["damping_dissipation"][-1]),
+              "kinetic_J": float(series["kinetic_energy"][-1]), "residual_J": float(residual),
+              "relative_residual": float(residual / scale), "tolerance": 0.05}
+    if card["damping"] > 0:
+        energy["note"] = ("YADE 2023.02a's tracked local-damping energy (nonviscDamp) does not balance against "
+                          "boundary work: measured residual ~ -damping term; the check is exact for damping 0 only")
+        energy["ok"] = bool(abs((residual + series["damping_dissipation"][-1]) / scale) <= 0.05)
+    elif card.has_bonds:
+        energy["note"] = ("not assessed with bonds: YADE's elastic energy 0.5 F^2/kn ignores the bond's shifted "
+                          "reference overlap and the energy released when bonds break is not tracked")
+        energy["ok"] = None
+    else:
+        energy["ok"] = bool(abs(residual / scale) <= 0.05)
+    out["energy_balance"] = energy
+    return out

@@ -1,0 +1,186 @@
+"""Run specs: one in this process, or a batch in parallel worker processes.
+
+A run writes ``<out>/<label>-<run_id>.h5`` (status, spec, series, checks, provenance) and the
+contract CSV ``<out>/<label>.csv``. A batch runs each spec in its own process
+(``python -m yade_lab.worker``), ``jobs`` at a time with one OpenMP thread each, isolates failures
+(one job failing or being killed does not stop the others), and skips specs whose completed result
+already exists, so running the same batch again runs only what is missing or failed.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import traceback
+
+from . import lab_version
+from .cards import validate_card
+from .errors import LabError, LabInputError, RunFailed
+from .experiments import get_experiment
+from .fileio import atomic_write_json
+from .results import RunResult, read_run, write_run
+from .spec import RunSpec
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PYTHON = "/usr/bin/python3"
+
+
+def default_cache_dir() -> str:
+    return os.environ.get("YADE_LAB_CACHE", os.path.join(REPO_ROOT, "results", ".cache"))
+
+
+def label_of(spec: RunSpec) -> str:
+    return get_experiment(spec.experiment).label(spec.params)
+
+
+def find_completed(out_dir, spec: RunSpec):
+    """Path of a completed result of ``spec`` in ``out_dir``, or None (identity read from the file)."""
+    path = os.path.join(out_dir, f"{label_of(spec)}-{spec.run_id}.h5")
+    if not os.path.exists(path):
+        return None
+    try:
+        res = read_run(path)
+    except LabInputError:
+        return None
+    return path if res.spec.run_id == spec.run_id else None
+
+
+def run_spec(spec: RunSpec, out_dir: str, cache_dir: str | None = None, log=None) -> RunResult:
+    """Run one spec in this process; always leaves a result file whose status says how it ended."""
+    from .engine import load_yade, yade_version
+    exp = get_experiment(spec.experiment)
+    card = validate_card(spec.material, source=f"<spec {spec.run_id} material>")
+    label = label_of(spec)
+    path = os.path.join(out_dir, f"{label}-{spec.run_id}.h5")
+    os.makedirs(out_dir, exist_ok=True)
+    load_yade()
+    prov = {"lab_version": lab_version(), "yade_version": yade_version(), "python": sys.version.split()[0],
+            "omp_threads": int(os.environ.get("OMP_NUM_THREADS", "1")), "host": os.uname().nodename,
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    t0 = time.perf_counter()
+    try:
+        out = exp.simulate(card, spec.params, spec.seed, cache_dir=cache_dir or default_cache_dir(), log=log)
+    except RunFailed as exc:
+        prov.update(wall_time_s=time.perf_counter() - t0, failure_cause=exc.cause, failure_message=str(exc))
+        res = RunResult(spec=spec, status="failed", provenance=prov)
+        write_run(path, res)
+        raise
+    except KeyboardInterrupt:
+        prov.update(wall_time_s=time.perf_counter() - t0, failure_cause="interrupted")
+        write_run(path, RunResult(spec=spec, status="interrupted", provenance=prov))
+        raise
+    prov["wall_time_s"] = time.perf_counter() - t0
+    prov["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    prov.update(out["info"])
+    res = RunResult(spec=spec, status="completed", series=out["series"], units=out["units"],
+                    checks=out["checks"], provenance=prov)
+    res.summary = exp.run_summary(res)
+    res.summary["checks_ok"] = all(c.get("ok", True) is not False for c in res.checks.values())
+    write_run(path, res)
+    from .measured import write_curve
+    write_curve(os.path.join(out_dir, f"{label}.csv"), exp.to_curve(res))
+    return res
+
+
+def run_batch(specs: list, out_dir: str, jobs: int | None = None, cache_dir: str | None = None,
+              prepare_first: bool = True, log=print, timeout_s: float | None = None) -> list[dict]:
+    """Run specs in parallel worker processes; returns one record per spec (status, path, cause)."""
+    jobs = jobs or int(os.environ.get("YADE_LAB_JOBS", os.cpu_count() or 1))
+    cache_dir = cache_dir or default_cache_dir()
+    os.makedirs(out_dir, exist_ok=True)
+    records = []
+    todo = []
+    for spec in specs:
+        done = find_completed(out_dir, spec)
+        if done:
+            records.append({"run_id": spec.run_id, "label": label_of(spec), "status": "completed", "path": done,
+                            "reused": True})
+        else:
+            todo.append(spec)
+    if prepare_first and todo:
+        # every spec sharing a specimen finds it in the cache: prepare each distinct one once, in parallel
+        seen = {}
+        for spec in todo:
+            seen.setdefault(_prep_identity(spec), spec)
+        _run_workers(list(seen.values()), out_dir, jobs, cache_dir, log, prepare_only=True, timeout_s=timeout_s)
+    records += _run_workers(todo, out_dir, jobs, cache_dir, log, prepare_only=False, timeout_s=timeout_s)
+    atomic_write_json(os.path.join(out_dir, "batch.json"), {"runs": records,
+                                                            "failed": [r for r in records if r["status"] != "completed"]})
+    return records
+
+
+def _prep_identity(spec):
+    exp = get_experiment(spec.experiment)
+    keys = getattr(exp, "PREPARATION_KEYS", None)
+    p = spec.params if keys is None else {k: spec.params[k] for k in keys}
+    return json.dumps({"e": spec.experiment, "m": spec.material, "p": p, "s": spec.seed}, sort_keys=True,
+                      default=list)
+
+
+def _run_workers(specs, out_dir, jobs, cache_dir, log, prepare_only, timeout_s):
+    pending = list(specs)
+    running = []
+    records = []
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=REPO_ROOT)
+    spec_dir = os.path.join(out_dir, ".specs")
+    os.makedirs(spec_dir, exist_ok=True)
+    while pending or running:
+        while pending and len(running) < jobs:
+            spec = pending.pop(0)
+            spec_file = os.path.join(spec_dir, f"{spec.run_id}.json")
+            atomic_write_json(spec_file, spec.to_dict())
+            log_file = os.path.join(out_dir, f"{label_of(spec)}-{spec.run_id}{'.prepare' if prepare_only else ''}.log")
+            cmd = [PYTHON, "-m", "yade_lab.worker", spec_file, out_dir, "--cache", cache_dir]
+            if prepare_only:
+                cmd.append("--prepare-only")
+            fh = open(log_file, "w")
+            proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
+            running.append((spec, proc, fh, log_file, time.time()))
+            if log:
+                log(f"[batch] {'prepare' if prepare_only else 'run'} {label_of(spec)} ({spec.run_id}) started")
+        time.sleep(0.2)
+        still = []
+        for spec, proc, fh, log_file, t0 in running:
+            rc = proc.poll()
+            if rc is None and timeout_s and time.time() - t0 > timeout_s:
+                proc.kill()
+                rc = proc.wait()
+            if rc is None:
+                still.append((spec, proc, fh, log_file, t0))
+                continue
+            fh.close()
+            rec = {"run_id": spec.run_id, "label": label_of(spec), "returncode": rc, "log": log_file,
+                   "wall_time_s": time.time() - t0}
+            if prepare_only:
+                rec["status"] = "prepared" if rc == 0 else "failed"
+            else:
+                path = find_completed(out_dir, spec)
+                rec["status"] = "completed" if (rc == 0 and path) else "failed"
+                rec["path"] = path
+            if rec["status"] == "failed":
+                rec["cause"] = _failure_cause(out_dir, spec, rc, log_file)
+            records.append(rec)
+            if log:
+                log(f"[batch] {rec['label']}: {rec['status']}" + (f" ({rec['cause']})" if "cause" in rec else ""))
+        running = still
+    return records
+
+
+def _failure_cause(out_dir, spec, rc, log_file):
+    path = os.path.join(out_dir, f"{label_of(spec)}-{spec.run_id}.h5")
+    try:
+        res = read_run(path, require_completed=False)
+        if res.provenance.get("failure_message"):
+            return res.provenance["failure_message"]
+    except LabInputError:
+        pass
+    if rc < 0:
+        return f"killed by signal {-rc}"
+    try:
+        with open(log_file) as fh:
+            lines = [ln.strip() for ln in fh if ln.strip()]
+        return lines[-1] if lines else f"exit code {rc}"
+    except OSError:
+        return f"exit code {rc}"
