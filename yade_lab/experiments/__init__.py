@@ -7,6 +7,7 @@ from ..errors import LabInputError
 
 EXPERIMENTS = {
     "clay-triaxial": "yade_lab.experiments.clay_triaxial",
+    "rockfill-shear": "yade_lab.experiments.rockfill_shear",
 }
 
 

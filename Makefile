@@ -1,0 +1,45 @@
+# yade-lab: make targets (see README.md). Everything runs on Debian's /usr/bin/python3 (YADE's bindings).
+PY      := /usr/bin/python3
+LAB     := bin/yade-lab
+OUT     ?= results/$(EXP)
+SEED    ?= 1
+JOBS    ?=
+QUICKFLAG := $(if $(filter 1 yes true,$(QUICK)),--quick,)
+JOBSFLAG  := $(if $(JOBS),--jobs $(JOBS),)
+MATFLAG   := $(if $(MATERIAL),--material $(MATERIAL),)
+SETFLAG   := $(if $(SET),--set "$(SET)",)
+export PYTHONPATH := $(CURDIR)
+
+.PHONY: setup demo test test-fast run post bench clay-triaxial rockfill-shear help
+
+help:
+	@echo "make setup | demo | test | bench | clay-triaxial [QUICK=1] | run EXP=... OUT=... | post FILES=... OUT=..."
+
+setup:
+	bash .ci/setup.sh
+
+demo:
+	$(LAB) run clay-triaxial --out results/demo/clay-triaxial --seed $(SEED) $(JOBSFLAG)
+
+test:
+	$(PY) -m pytest -q tests
+
+test-fast:
+	$(PY) -m pytest -q -m "not yade" tests
+
+run:
+	@test -n "$(EXP)" || (echo "make run: give EXP=<experiment>" >&2; exit 2)
+	$(LAB) run $(EXP) --out $(OUT) --seed $(SEED) $(MATFLAG) $(SETFLAG) $(QUICKFLAG) $(JOBSFLAG)
+
+post:
+	@test -n "$(FILES)" || (echo "make post: give FILES='a.csv b.csv'" >&2; exit 2)
+	$(LAB) post $(FILES) --out $(if $(filter results/,$(OUT)),results/post,$(OUT))
+
+clay-triaxial:
+	$(LAB) run clay-triaxial --out $(if $(filter results/,$(OUT)),results/clay-triaxial$(if $(QUICKFLAG),-quick,),$(OUT)) --seed $(SEED) $(MATFLAG) $(SETFLAG) $(QUICKFLAG) $(JOBSFLAG)
+
+rockfill-shear:
+	$(LAB) run rockfill-shear --out $(if $(filter results/,$(OUT)),results/rockfill-shear$(if $(QUICKFLAG),-quick,),$(OUT)) --seed $(SEED) $(MATFLAG) $(SETFLAG) $(QUICKFLAG) $(JOBSFLAG)
+
+bench:
+	$(LAB) bench --out results/bench $(QUICKFLAG)

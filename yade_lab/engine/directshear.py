@@ -1,0 +1,476 @@
+"""Large-scale direct shear test in YADE: split cylindrical box (seed 000, section 3.1, Fig. 8).
+
+Geometry (axes: z vertical, gravity -z; shear along +x; the shear plane is z = lower ring height)
+
+- lower ring: facet cylinder (``yade.geom.facetCylinder``, side only), diameter D = 600 mm, height
+  270 mm, z in [0, H_l]; moves with the bottom disk in the shear stage;
+- upper ring: facet cylinder, same diameter, height 150 mm, z in [H_l, H_l + H_u]; fixed;
+- collar: a fixed frictionless facet cylinder above the upper ring that only holds the loose cloud
+  during gravity deposition (and any spheres above the rim); it belongs to the upper half, so its
+  horizontal force is counted with the upper ring's;
+- bottom and top disks: one facet each, an equilateral triangle whose inscribed circle is larger
+  than the ring (spheres only ever touch it inside the ring, so it acts as a disk of diameter D).
+  Facets, not ``utils.wall``: YADE 2023.02a has no ``Ig2_Wall_Sphere_ScGeom6D``, and the
+  cohesive-frictional law with rolling resistance needs ScGeom6D on every contact.
+
+Ring and disk facets have friction ``wall_friction`` (card, 0 = smooth walls as in the paper) and
+young = k / d, so that a sphere-facet contact has the same kn = k (and ks) as a sphere-sphere one
+(Ip2_CohFrictMat_CohFrictMat_CohFrictPhys takes the facet's reference radius as 2 R).
+
+Stages (each recorded with its steps and wall time):
+
+1. ``deposit``: ``n_particles`` spheres of the card's diameter in a seeded random cloud
+   (``makeCloud``, solid fraction ``cloud_solid_fraction``) inside the rings and collar fall under
+   gravity onto the bottom disk, with friction ``deposition_friction``, no rolling resistance and
+   local damping ``prepare_damping``, until the unbalanced force is below ``unbalanced_tolerance``.
+   Only the sphere positions are kept (cached on disk as ``.npz`` keyed by everything that
+   determines them), so one deposited specimen serves every card with the same stiffness, density
+   and diameter: friction and rolling-resistance runs compare the same specimen.
+2. ``compress``: the scene is built again from the positions with the card's material (contacts
+   start with zero shear force) and the top disk is lowered by a proportional servo to the normal
+   stress sigma_n. Servo (Python between chunks of ``servo_chunk`` steps, never inside YADE's
+   step loop): the disk's velocity for the next chunk is
+   ``v = -servo_gain * (F_target - F) / (K_c * chunk * dt)``, K_c = the sum of kn of the disk's
+   contacts (an upper bound of the specimen's stiffness, so the servo under-corrects and is stable),
+   capped at ``v_max = rate * H`` with the rate from ``prepare_inertial_number``. Converged when
+   (a) the normal stress is within ``servo_tolerance`` of sigma_n, (b) the top disk moved less
+   than ``settle_displacement`` x d over the last ``settle_window`` steps (vertical displacement
+   stopped), (c) the unbalanced force is below ``unbalanced_tolerance``; all three at once, within
+   ``servo_step_budget`` steps (else ``RunFailed('servo_not_converged')``).
+3. ``shear``: the lower ring and the bottom disk move at v along +x to ``shear_strain_max`` x D
+   (5 % = 30 mm) while the servo keeps sigma_n on the top disk. v = rate * L with the rate from
+   ``inertial_number`` (I = rate d sqrt(rho / sigma_n)) and the length scale L = the shear band
+   thickness ``shear_band_thickness`` x d (10 d by default): the band, not the box, carries the
+   shear strain rate that sets the inertial number.
+
+Measurements (SI, geotechnical signs): shear displacement = lower-half travel, shear strain =
+displacement / D (paper 000's convention), shear stress = horizontal force of the spheres on the
+upper ring + collar + top disk / overlap area of the two circles (``post.shear.circle_overlap_area``),
+normal stress = vertical force on the top disk / (pi D^2 / 4), normal displacement = rise of the top
+disk since shear started (dilation positive); also the lower half's force (the reaction, for a check),
+unbalanced force, coordination number.
+Gravity acts throughout: the normal stress at the shear plane exceeds sigma_n by the weight of the
+upper half (reported as ``overburden_at_shear_plane_kpa``).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+
+import numpy as np
+
+from . import load_yade, yade_version
+from .common import Stopwatch, check_finite, inertial_number, shear_rate_for_inertial_number
+from .contact import interaction_loop, make_particle_material, particle_density, radius_of
+from ..errors import RunFailed
+from ..spec import canonical_json
+
+GRAVITY = 9.81
+SEGMENTS = 48  # facets around a ring (flat facets: effective radius D/2 cos(pi/48) = 0.998 D/2)
+
+
+def box_geometry(params) -> dict:
+    s = float(params["box_scale"])
+    d, hl, hu = params["box_diameter"] * s, params["lower_height"] * s, params["upper_height"] * s
+    return {"diameter": d, "radius": d / 2.0, "lower_height": hl, "upper_height": hu, "height": hl + hu,
+            "area": math.pi * d * d / 4.0}
+
+
+def _prep_key(card, params, seed) -> str:
+    from ..experiments.rockfill_shear import PREPARATION_KEYS as keys
+    # deposition uses its own friction and no rolling resistance: the card's friction, rolling resistance
+    # and damping do not change the deposited specimen
+    mat = {k: card[k] for k in ("stiffness", "stiffness_ratio", "diameter", "wall_friction")}
+    mat["density"] = _density(card, params)
+    blob = canonical_json({"card": mat, "params": {k: params[k] for k in keys}, "seed": seed,
+                           "yade": yade_version(), "prep_version": 1})
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _density(card, params):
+    """Particle density: the card's ``density``, or its bulk density over the paper's solid fraction."""
+    if card.get("density"):
+        return float(card["density"])
+    geo = box_geometry({**params, "box_scale": 1.0})
+    r = radius_of(card)
+    sf = params["reference_particles"] * 4.0 / 3.0 * math.pi * r ** 3 / (geo["area"] * geo["height"])
+    return particle_density(card, sf)
+
+
+def _timestep(card, rho, params):
+    r = radius_of(card)
+    k = card["stiffness"] * max(1.0, card["stiffness_ratio"])
+    m = 4.0 / 3.0 * math.pi * r ** 3 * rho
+    return params["timestep_safety"] * math.sqrt(m / k)
+
+
+class ShearBox:
+    """The scene: ids of the boundary bodies and the measurements on them."""
+
+    def __init__(self, card, params, rho, particle_mat_kw=None, collar_top=None):
+        Y = load_yade()
+        import yade.geom  # noqa: F401
+        O = Y.O
+        O.reset()
+        self.geo = geo = box_geometry(params)
+        self.card = card
+        r = radius_of(card)
+        self.r = r
+        R = geo["radius"]
+        wmat = Y.CohFrictMat(young=card["stiffness"] / (2 * r), poisson=card["stiffness_ratio"], density=1000.0,
+                             frictionAngle=math.atan(card["wall_friction"]), label="walls", isCohesive=False,
+                             normalCohesion=0.0, shearCohesion=0.0, momentRotationLaw=False)
+        O.materials.append(wmat)
+        if particle_mat_kw is None:
+            pmat = make_particle_material(card, rho, r)
+        else:
+            pmat = Y.CohFrictMat(**particle_mat_kw)
+        O.materials.append(pmat)
+        self.pmat = pmat
+        rot = Y.Quaternion(Y.Vector3(0, 1, 0), -math.pi / 2)  # facetCylinder's axis +x -> +z
+
+        def ring(z0, h):
+            fs = Y.geom.facetCylinder(Y.Vector3(0, 0, z0 + h / 2), R, h, orientation=rot, segmentsNumber=SEGMENTS,
+                                      wallMask=4, material=wmat)
+            return list(O.bodies.append(fs))
+
+        def disk(z):
+            rin = 1.1 * R  # inscribed circle of the triangle
+            rc = 2 * rin
+            pts = [Y.Vector3(rc * math.cos(a), rc * math.sin(a), z) for a in (math.pi / 2, math.pi * 7 / 6,
+                                                                             math.pi * 11 / 6)]
+            return O.bodies.append(Y.utils.facet(pts, material=wmat, fixed=True))
+
+        self.bottom = disk(0.0)
+        self.lower = ring(0.0, geo["lower_height"])
+        self.upper = ring(geo["lower_height"], geo["upper_height"])
+        top = collar_top if collar_top is not None else geo["height"] + 2 * r
+        self.collar = ring(geo["height"], max(top - geo["height"], 2 * r))
+        self.top = disk(top)
+        self.first_sphere = len(O.bodies)
+        self.upper_half = self.upper + self.collar + [self.top]
+        self.lower_half = self.lower + [self.bottom]
+
+    # --- scene ----------------------------------------------------------------------------------
+    def add_spheres(self, centres):
+        Y = load_yade()
+        O = Y.O
+        ids = O.bodies.append([Y.utils.sphere(tuple(c), self.r, material=self.pmat) for c in centres])
+        self.sphere_ids = list(ids)
+
+    def engines(self, card, damping, dt):
+        Y = load_yade()
+        O = Y.O
+        O.engines = [Y.ForceResetter(),
+                     Y.InsertionSortCollider([Y.Bo1_Sphere_Aabb(), Y.Bo1_Facet_Aabb()], label="collider"),
+                     interaction_loop(card, extra_geoms=(Y.Ig2_Facet_Sphere_ScGeom6D(),)),
+                     Y.NewtonIntegrator(damping=damping, gravity=Y.Vector3(0, 0, -GRAVITY), label="newton")]
+        O.dt = dt
+
+    # --- measurement ----------------------------------------------------------------------------
+    def force(self, ids) -> np.ndarray:
+        """Total force (N) of the spheres on the bodies ``ids``."""
+        O = load_yade().O
+        f = np.zeros(3)
+        for i in ids:
+            v = O.forces.f(i)
+            f += (v[0], v[1], v[2])
+        return f
+
+    def top_z(self) -> float:
+        return float(load_yade().O.bodies[self.top].state.pos[2])
+
+    def normal_stress(self) -> float:
+        """Vertical stress (Pa, compression positive) on the top disk."""
+        return float(self.force([self.top])[2]) / self.geo["area"]
+
+    def top_stiffness(self) -> float:
+        O = load_yade().O
+        return float(sum(i.phys.kn for i in O.interactions.withBody(self.top) if i.isReal))
+
+    def sphere_positions(self) -> np.ndarray:
+        O = load_yade().O
+        return np.array([tuple(O.bodies[i].state.pos) for i in self.sphere_ids])
+
+    def pile_height(self) -> float:
+        z = self.sphere_positions()[:, 2]
+        return float(np.sort(z)[-max(1, len(z) // 50):].mean() + self.r)  # mean of the top 2 %: surface
+
+    def solid_volume(self) -> float:
+        return len(self.sphere_ids) * 4.0 / 3.0 * math.pi * self.r ** 3
+
+    def escaped(self) -> int:
+        p = self.sphere_positions()
+        return int(np.sum(p[:, 2] < -self.r) + np.sum(p[:, 2] > self.top_z() + self.r))
+
+    # --- control --------------------------------------------------------------------------------
+    def set_top_velocity(self, vz):
+        O = load_yade().O
+        O.bodies[self.top].state.vel = (0, 0, vz)
+
+    def set_lower_velocity(self, vx):
+        O = load_yade().O
+        for i in self.lower_half:
+            O.bodies[i].state.vel = (vx, 0, 0)
+
+    def servo_velocity(self, target_pa, chunk_steps, gain, v_max) -> float:
+        """Top disk velocity (m/s, + up) that removes ``gain`` of the force error in one chunk."""
+        O = load_yade().O
+        err = target_pa * self.geo["area"] - self.force([self.top])[2]  # > 0: too little force, move down
+        k = self.top_stiffness()
+        if k <= 0:
+            return -v_max
+        v = -gain * err / (k * chunk_steps * O.dt)
+        return float(np.clip(v, -v_max, v_max))
+
+
+def _deposit(card, params, seed, rho, log):
+    """Gravity deposition; returns (sphere centres, info)."""
+    Y = load_yade()
+    O = Y.O
+    r = radius_of(card)
+    geo = box_geometry(params)
+    R = geo["radius"]
+    n = int(params["n_particles"])
+    vs = n * 4.0 / 3.0 * math.pi * r ** 3
+    rin = R - 1.05 * r  # centres inside the ring, clear of its flat facets
+    h_cloud = vs / (params["cloud_solid_fraction"] * math.pi * rin * rin)
+    centres = None
+    for attempt in range(6):
+        sp = Y.pack.SpherePack()
+        num = int(math.ceil(n * 4.0 / math.pi * 1.15)) + 10
+        sp.makeCloud((-rin, -rin, r * 1.05), (rin, rin, r * 1.05 + h_cloud), rMean=r, rRelFuzz=0.0, num=num,
+                     seed=seed + attempt)
+        c = np.array([tuple(s[0]) for s in sp])
+        inside = c[np.hypot(c[:, 0], c[:, 1]) <= rin - r]
+        if len(inside) >= n:
+            centres = inside[np.argsort(inside[:, 2], kind="stable")][:n]
+            break
+        h_cloud *= 1.15
+    if centres is None:
+        raise RunFailed("generation_failed", f"could not place {n} spheres in the box: lower cloud_solid_fraction")
+    collar_top = float(centres[:, 2].max() + 2 * r)
+    mu = params["deposition_friction"]
+    kw = dict(young=card["stiffness"] / r, poisson=card["stiffness_ratio"], density=rho, frictionAngle=math.atan(mu),
+              label="deposition", isCohesive=False, momentRotationLaw=False)
+    box = ShearBox(card.with_values(rolling_resistance=0.0, bond_strength=0.0), params, rho, particle_mat_kw=kw,
+                   collar_top=collar_top)
+    box.add_spheres(centres)
+    box.engines(card.with_values(rolling_resistance=0.0, bond_strength=0.0), params["prepare_damping"],
+                _timestep(card, rho, params))
+    t_fall = math.sqrt(2 * h_cloud / GRAVITY)
+    min_steps = int(1.5 * t_fall / O.dt)
+    budget = int(params["servo_step_budget"])
+    chunk = 500
+    while True:
+        O.run(chunk, True)
+        check_finite("deposit")
+        ub = Y.utils.unbalancedForce()
+        if O.iter >= min_steps and ub < params["unbalanced_tolerance"]:
+            break
+        if O.iter > budget:
+            raise RunFailed("deposition_not_settled", f"unbalanced force {ub:.3g} after {O.iter} steps of "
+                                                      "deposition: raise servo_step_budget or prepare_damping")
+        if log and O.iter % 5000 == 0:
+            log(f"  deposit: step {O.iter}, unbalanced {ub:.3f}, surface {box.pile_height():.3f} m")
+    pos = box.sphere_positions()
+    height = box.pile_height()
+    info = {"particles": n, "steps": O.iter, "unbalanced_force": float(ub), "surface_height_m": height,
+            "porosity": 1.0 - box.solid_volume() / (geo["area"] * height), "cloud_height_m": h_cloud,
+            "escaped": box.escaped()}
+    if info["escaped"]:
+        raise RunFailed("particles_escaped", f"{info['escaped']} spheres left the box during deposition")
+    return pos, info
+
+
+def prepare(card, params, seed, cache_dir, log=None):
+    """Deposited specimen (sphere centres) from the cache or by gravity deposition; returns (centres, info)."""
+    rho = _density(card, params)
+    key = _prep_key(card, params, seed)
+    path = os.path.join(cache_dir, f"rockfill-{key}.npz") if cache_dir else None
+    meta_path = path + ".json" if path else None
+    if path and os.path.exists(path) and os.path.exists(meta_path):
+        with np.load(path) as z:
+            pos = z["centres"].copy()
+        with open(meta_path) as fh:
+            info = json.load(fh)
+        info["cached"] = True
+        return pos, info
+    t0 = time.perf_counter()
+    pos, info = _deposit(card, params, seed, rho, log)
+    info.update(key=key, density=rho, wall_time_s=time.perf_counter() - t0, cached=False)
+    if path:
+        os.makedirs(cache_dir, exist_ok=True)
+        tmp = path + f".{os.getpid()}.part.npz"
+        np.savez(tmp, centres=pos)
+        os.replace(tmp, path)
+        from ..fileio import atomic_write_json
+        atomic_write_json(meta_path, info)
+    return pos, info
+
+
+def _servo_stage(box, target, params, v_max, log, stage="compress"):
+    """Top-disk servo until stress, displacement and unbalanced force have all settled."""
+    Y = load_yade()
+    O = Y.O
+    chunk = int(params["servo_chunk"])
+    gain = params["servo_gain"]
+    tol = params["servo_tolerance"]
+    window = int(params["settle_window"])
+    dz_tol = params["settle_displacement"] * 2 * box.r
+    budget = int(params["servo_step_budget"])
+    start = O.iter
+    hist = []  # (iter, top z)
+    while True:
+        box.set_top_velocity(box.servo_velocity(target, chunk, gain, v_max))
+        O.run(chunk, True)
+        check_finite(stage)
+        s = box.normal_stress()
+        z = box.top_z()
+        hist.append((O.iter, z))
+        while hist and hist[0][0] < O.iter - window:
+            hist.pop(0)
+        err = abs(s / target - 1.0)
+        moved = abs(z - hist[0][1]) if O.iter - start >= window else float("inf")
+        ub = Y.utils.unbalancedForce()
+        if err < tol and moved < dz_tol and ub < params["unbalanced_tolerance"]:
+            return {"steps": O.iter - start, "stress_error": err, "stress_kpa": s / 1e3, "target_kpa": target / 1e3,
+                    "top_disk_movement_over_window_m": moved, "unbalanced_force": ub}
+        if O.iter - start > budget:
+            raise RunFailed("servo_not_converged",
+                            f"{stage}: normal stress error {err:.3g} (tolerance {tol}), top disk moved {moved:.3g} m "
+                            f"over {window} steps (tolerance {dz_tol:.3g}), unbalanced force {ub:.3g} after "
+                            f"{O.iter - start} steps: raise servo_step_budget or the tolerances")
+        if log and (O.iter - start) % (chunk * 100) == 0:
+            log(f"  {stage}: step {O.iter - start}, sigma_n {s / 1e3:.2f} kPa, error {err:.3f}, "
+                f"moved {moved:.2e} m, unbalanced {ub:.3f}")
+
+
+def run_direct_shear(card, params, seed, cache_dir=None, log=None) -> dict:
+    """One direct shear test. Returns {'series', 'units', 'checks', 'info'} (SI)."""
+    from ..post.shear import circle_overlap_area
+    Y = load_yade()
+    O = Y.O
+    watch = Stopwatch()
+    watch.start("deposit")
+    centres, prep = prepare(card, params, seed, cache_dir, log)
+    rho = prep["density"]
+    r = radius_of(card)
+    d = 2 * r
+    sigma = params["normal_stress_kpa"] * 1e3
+    watch.start("compress")
+    box = ShearBox(card, params, rho, collar_top=float(centres[:, 2].max() + 2 * r))
+    box.add_spheres(centres)
+    box.engines(card, params["prepare_damping"], _timestep(card, rho, params))
+    geo = box.geo
+    rate_prep = shear_rate_for_inertial_number(params["prepare_inertial_number"], d, rho, sigma)
+    v_max = rate_prep * geo["height"]
+    # first bring the top disk down onto the specimen surface at v_max (no servo needed in free flight)
+    surface = prep["surface_height_m"] + 0.5 * r
+    if box.top_z() > surface:
+        box.set_top_velocity(-v_max)
+        O.run(max(1, int((box.top_z() - surface) / v_max / O.dt)), True)
+    conv = _servo_stage(box, sigma, params, v_max, log)
+    steps = {"deposit": prep["steps"], "compress": conv["steps"]}
+    h0 = box.top_z()
+    porosity = 1.0 - box.solid_volume() / (geo["area"] * h0)
+    upper_vol_frac = box.solid_volume() / (geo["area"] * h0)
+    overburden = (1 - porosity) * rho * GRAVITY * max(h0 - geo["lower_height"], 0.0)
+    # ---- shear
+    watch.start("shear")
+    [e for e in O.engines if isinstance(e, Y.NewtonIntegrator)][0].damping = card["damping"]
+    L = params["shear_band_thickness"] * d
+    rate = shear_rate_for_inertial_number(params["inertial_number"], d, rho, sigma)
+    v = rate * L
+    D = geo["diameter"]
+    u_max = params["shear_strain_max"] * D
+    total = int(math.ceil(u_max / v / O.dt))
+    n_rec = int(params["records"])
+    chunk = int(params["servo_chunk"])
+    per_rec = max(1, int(round(total / n_rec / chunk)))  # servo chunks per record
+    x0 = float(O.bodies[box.bottom].state.pos[0])
+    box.set_lower_velocity(v)
+    it0 = O.iter
+    t0 = time.perf_counter()
+    rows = []
+    k = 0
+    while True:
+        u = float(O.bodies[box.bottom].state.pos[0]) - x0
+        if k % per_rec == 0 or u >= u_max - 1e-12:
+            fu = box.force(box.upper_half)
+            fl = box.force(box.lower_half)
+            area = circle_overlap_area(D, u)
+            sn = box.normal_stress()
+            rows.append({"shear_displacement": u, "shear_strain": u / D, "overlap_area": area,
+                         "shear_force_upper": float(fu[0]), "shear_force_lower": float(-fl[0]),
+                         "shear_stress": float(fu[0]) / area, "shear_stress_lower": float(-fl[0]) / area,
+                         "normal_stress": sn, "normal_displacement": box.top_z() - h0,
+                         "unbalanced_force": float(Y.utils.unbalancedForce()),
+                         "coordination": float(Y.utils.avgNumInteractions(skipFree=False)),
+                         "inertial_number": inertial_number(v / L, d, rho, max(sn, 1.0)),
+                         "step": float(O.iter - it0), "time": float((O.iter - it0) * O.dt)})
+            if log and len(rows) % 20 == 0:
+                log(f"  shear: strain {u / D:.4f}, tau {rows[-1]['shear_stress'] / 1e3:.2f} kPa, "
+                    f"sigma_n {sn / 1e3:.2f} kPa")
+        if u >= u_max - 1e-12:
+            break
+        n = min(chunk, max(1, int(math.ceil((u_max - u) / v / O.dt))))
+        box.set_top_velocity(box.servo_velocity(sigma, n, params["servo_gain"], v_max))
+        O.run(n, True)
+        check_finite("shear")
+        k += 1
+    box.set_lower_velocity(0.0)
+    box.set_top_velocity(0.0)
+    wall = time.perf_counter() - t0
+    steps["shear"] = O.iter - it0
+    watch.stop()
+    escaped = box.escaped()
+    series = {key: np.array([row[key] for row in rows]) for key in rows[0]}
+    checks = _checks(series, params, conv, escaped)
+    units = {"shear_displacement": "m", "shear_strain": "-", "overlap_area": "m2", "shear_force_upper": "N",
+             "shear_force_lower": "N", "shear_stress": "Pa", "shear_stress_lower": "Pa", "normal_stress": "Pa",
+             "normal_displacement": "m", "unbalanced_force": "-", "coordination": "-", "inertial_number": "-",
+             "step": "-", "time": "s"}
+    n_sph = len(box.sphere_ids)
+    info = {"preparation": prep, "particles": n_sph, "porosity_at_shear_start": porosity,
+            "specimen_height_at_shear_start_m": h0, "box": geo, "density": rho, "dt_s": O.dt,
+            "shear_velocity_m_per_s": v, "shear_rate_per_s": v / L, "shear_rate_length_scale_m": L,
+            "servo_max_velocity_m_per_s": v_max, "compression": conv, "stage_steps": steps,
+            "stage_wall_time_s": watch.stages, "overburden_at_shear_plane_kpa": overburden / 1e3,
+            "solid_fraction_at_shear_start": upper_vol_frac,
+            "shear_particle_steps_per_s": n_sph * steps["shear"] / max(wall, 1e-9)}
+    return {"series": series, "units": units, "checks": checks, "info": info}
+
+
+def _checks(series, params, conv, escaped) -> dict:
+    target = params["normal_stress_kpa"] * 1e3
+    sn = series["normal_stress"][1:]
+    tol = params["normal_stress_tolerance"]
+    err = float(np.max(np.abs(sn / target - 1.0))) if len(sn) else 0.0
+    mean_err = float(abs(np.mean(sn) / target - 1.0)) if len(sn) else 0.0
+    out = {"servo": {"target_kpa": target / 1e3, "stress_kpa": conv["stress_kpa"],
+                     "relative_error": conv["stress_error"], "tolerance": params["servo_tolerance"],
+                     "ok": bool(conv["stress_error"] < params["servo_tolerance"])},
+           "normal_stress_held": {"target_kpa": target / 1e3, "max_relative_error": err,
+                                  "mean_relative_error": mean_err, "tolerance": tol, "ok": bool(err <= tol)},
+           "particles_contained": {"escaped": escaped, "ok": escaped == 0}}
+    inertial = series["inertial_number"][1:]
+    ub = series["unbalanced_force"][1:]
+    q = {"target_inertial_number": params["inertial_number"],
+         "median_inertial_number": float(np.median(inertial)) if len(inertial) else None,
+         "median_unbalanced_force": float(np.median(ub)) if len(ub) else None,
+         "unbalanced_tolerance": params["quasi_static_unbalanced"]}
+    q["ok"] = bool((q["median_inertial_number"] or 0) <= 10 * params["inertial_number"]
+                   and (q["median_unbalanced_force"] or 0) <= params["quasi_static_unbalanced"])
+    out["quasi_static"] = q
+    # the two halves carry the same shear force in a quasi-static test (upper ring vs lower ring reaction)
+    fu, fl = series["shear_force_upper"][1:], series["shear_force_lower"][1:]
+    if len(fu):
+        scale = max(float(np.max(np.abs(fu))), 1e-30)
+        dev = float(np.median(np.abs(fu - fl)) / scale)
+        out["force_balance"] = {"median_relative_difference_upper_lower": dev, "tolerance": 0.25,
+                                "ok": bool(dev <= 0.25)}
+    return out
