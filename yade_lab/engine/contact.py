@@ -21,7 +21,7 @@ Mapping for a contact between spheres of radii R1, R2 (see docs/material-cards.m
   bond_stiffness kb (Pa/m) is honoured by adding kb * pi R^2 to kn and ks of every bonded contact
   when bonds form, with the reference overlap shifted so the bond starts unloaded (total normal force
   k * pen + kb * A * (pen - pen0), PFC's parallel bond), and removing both again when the lab sees the
-  bond broken (checked at every record of the curve, see ``BondBook``). YADE breaks the bond on the
+  bond broken (checked every ``bond_check_records`` samples of the curve, see ``BondBook``). YADE breaks the bond on the
   total contact force (tension > normalAdhesion, or shear > shearAdhesion + Fn tan(phi)), PFC on the
   bond's own stresses; the shear force carried by the bond is not removed at breakage but capped by
   Coulomb friction in the next step. Bond bending and twisting resistance of PFC's parallel bond is not modelled.

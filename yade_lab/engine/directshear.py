@@ -22,7 +22,8 @@ Stages (each recorded with its steps and wall time):
 1. ``deposit``: ``n_particles`` spheres of the card's diameter in a seeded random cloud
    (``makeCloud``, solid fraction ``cloud_solid_fraction``) inside the rings and collar fall under
    gravity onto the bottom disk, with friction ``deposition_friction``, no rolling resistance and
-   local damping ``prepare_damping``, until the unbalanced force is below ``unbalanced_tolerance``.
+   local damping ``prepare_damping``, until the unbalanced force is below ``deposition_unbalanced``
+   (after at least 1.5 x the free-fall time of the cloud).
    Only the sphere positions are kept (cached on disk as ``.npz`` keyed by everything that
    determines them), so one deposited specimen serves every card with the same stiffness, density
    and diameter: friction and rolling-resistance runs compare the same specimen.
@@ -130,10 +131,10 @@ class ShearBox:
             pmat = Y.CohFrictMat(**particle_mat_kw)
         O.materials.append(pmat)
         self.pmat = pmat
-        rot = Y.Quaternion(Y.Vector3(0, 1, 0), -math.pi / 2)  # facetCylinder's axis +x -> +z
+        # facetCylinder's axis is +z in YADE 2023.02a with the identity orientation (its docstring says +x)
 
         def ring(z0, h):
-            fs = Y.geom.facetCylinder(Y.Vector3(0, 0, z0 + h / 2), R, h, orientation=rot, segmentsNumber=SEGMENTS,
+            fs = Y.geom.facetCylinder(Y.Vector3(0, 0, z0 + h / 2), R, h, segmentsNumber=SEGMENTS,
                                       wallMask=4, material=wmat)
             return list(O.bodies.append(fs))
 
@@ -269,7 +270,7 @@ def _deposit(card, params, seed, rho, log):
         O.run(chunk, True)
         check_finite("deposit")
         ub = Y.utils.unbalancedForce()
-        if O.iter >= min_steps and ub < params["unbalanced_tolerance"]:
+        if O.iter >= min_steps and ub < params["deposition_unbalanced"]:
             break
         if O.iter > budget:
             raise RunFailed("deposition_not_settled", f"unbalanced force {ub:.3g} after {O.iter} steps of "

@@ -339,7 +339,8 @@ def run_triaxial(card, params, seed, cache_dir=None, log=None) -> dict:
             "p": p, "q": float(s[1] - 0.5 * (s[0] + s[2])),
             "void_ratio": cell.volume() / vs - 1.0,
             "coordination": float(Y.utils.avgNumInteractions()),
-            "intact_bonds": float(bonds.update()), "broken_bonds": float(bonds.broken),
+            "intact_bonds": float(bonds.update() if len(rows) % params["bond_check_records"] == 0 else bonds.intact),
+            "broken_bonds": float(bonds.broken),
             "unbalanced_force": float(Y.utils.unbalancedForce()),
             "inertial_number": inertial_number(rate, d, rho, max(p, 1.0)),
             "boundary_work": work,
@@ -430,3 +431,29 @@ def _shear_checks(series, params, stress_checks, card) -> dict:
         energy["ok"] = bool(abs(residual / scale) <= 0.05)
     out["energy_balance"] = energy
     return out
+
+
+def bare_shear_throughput(card, params, seed, cache_dir, steps: int) -> dict:
+    """A bare YADE loop on the lab's prepared packing with the same engines, bonds and shear boundary:
+    one ``O.run(steps, True)`` with no lab code in or between steps. Returns particle-steps per second."""
+    Y = load_yade()
+    O = Y.O
+    cell, prep = prepare(card, params, seed, cache_dir)
+    confining = params["confining_kpa"] * 1e3
+    r = radius_of(card)
+    rho = prep["density"]
+    if abs(confining - params["preconsolidation_kpa"] * 1e3) > 1e-6:
+        max_rate = shear_rate_for_inertial_number(params["prepare_inertial_number"], 2 * r, rho, confining)
+        servo_to(cell, confining, params, "consolidate", max_rate, None)
+    if card.has_bonds:
+        from .contact import find_functor
+        find_functor("ip2").setCohesionNow = True
+        O.dt = params["timestep_safety"] * critical_timestep(card, rho, r * _min_radius_ratio(card), bonded=True)
+    [e for e in O.engines if isinstance(e, Y.NewtonIntegrator)][0].damping = card["damping"]
+    rate = shear_rate_for_inertial_number(params["inertial_number"], 2 * r, rho, confining)
+    cell.shear(params["drainage"], rate, confining)
+    n = _n_spheres()
+    t0 = time.perf_counter()
+    O.run(int(steps), True)
+    wall = time.perf_counter() - t0
+    return {"particles": n, "steps": int(steps), "wall_time_s": wall, "particle_steps_per_s": n * steps / wall}

@@ -41,6 +41,8 @@ PARAMS = {
     "prepare_damping": Param(0.3, "-", "local damping used only while preparing and consolidating (a numerical "
                                        "device to reach equilibrium; shear uses the card's damping)", minimum=0.0,
                              maximum=0.99),
+    "bond_check_records": Param(2, "-", "bonds are checked for breakage (and a broken bond's stiffness removed) "
+                                        "every this many samples of the curve", minimum=1, maximum=1000, kind="int"),
     "bond_stage": Param("before_shear", "-", "when bonds form: on the contacts present just before shear",
                         kind="str", choices=("before_shear",)),
 }
@@ -116,3 +118,17 @@ def series_summary(post: dict) -> dict:
                           "paper_minus_measured_deg": round(sim - m, 2)})
     out["table"] = table
     return out
+
+
+def params_for_condition(metadata: dict, source: str = "<measured>") -> dict:
+    """Test parameters reproducing a measured test from its CSV metadata (drainage, confining stress, OCR)."""
+    from ..errors import LabInputError
+    try:
+        confining = float(metadata["confining_stress_kpa"])
+    except (KeyError, TypeError, ValueError):
+        raise LabInputError(source, "confining_stress_kpa", "a triaxial test needs its confining stress in kPa") from None
+    ocr = float(metadata.get("ocr", 1.0) or 1.0)
+    if ocr < 1:
+        raise LabInputError(source, "ocr", f"must be >= 1, got {ocr:g}")
+    drainage = str(metadata.get("drainage", "undrained"))
+    return {"confining_kpa": confining, "preconsolidation_kpa": confining * ocr, "drainage": drainage}
