@@ -43,3 +43,13 @@ rockfill-shear:
 
 bench:
 	$(LAB) bench --out results/bench $(QUICKFLAG)
+
+# calibration and sensitivity (docs/calibration.md): CASE=<case.yaml> OUT=<dir> [METHOD=oat|morris] [BUDGET=n]
+.PHONY: calibrate sensitivity
+calibrate:
+	@test -n "$(CASE)" || (echo "make calibrate: give CASE=<case.yaml> OUT=<dir>" >&2; exit 2)
+	$(LAB) calibrate $(CASE) --out $(if $(filter results/,$(OUT)),results/calibration/$(basename $(notdir $(CASE))),$(OUT)) $(JOBSFLAG) $(if $(BUDGET),--budget $(BUDGET),)
+
+sensitivity:
+	@test -n "$(CASE)" || (echo "make sensitivity: give CASE=<case.yaml> OUT=<dir> [METHOD=oat|morris]" >&2; exit 2)
+	$(LAB) sensitivity $(CASE) --out $(if $(filter results/,$(OUT)),results/sensitivity/$(basename $(notdir $(CASE))),$(OUT)) $(JOBSFLAG) $(if $(METHOD),--method $(METHOD),)

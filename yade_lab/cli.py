@@ -33,6 +33,22 @@ def _cmd_bench(a):
     return bench_main(a.out, quick=a.quick, which=a.which)
 
 
+def _cmd_calibrate(a):
+    from .calibration.calibrate import calibrate
+    from .calibration.case import load_case
+    case = load_case(a.case)
+    calibrate(case, a.out, store=a.store, jobs=a.jobs, budget=a.budget)
+    return 0
+
+
+def _cmd_sensitivity(a):
+    from .calibration.case import load_case
+    from .calibration.sensitivity import sensitivity
+    case = load_case(a.case, require_parameters=False)
+    sensitivity(case, a.out, method=a.method, store=a.store, jobs=a.jobs)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="yade-lab", description="virtual geotechnical laboratory on YADE")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -60,6 +76,20 @@ def main(argv=None) -> int:
     be.add_argument("--quick", action="store_true")
     be.add_argument("--which", default="all")
     be.set_defaults(func=_cmd_bench)
+    ca = sub.add_parser("calibrate", help="calibrate a material card against measured data (docs/calibration.md)")
+    ca.add_argument("case", help="case file (YAML)")
+    ca.add_argument("--out", required=True)
+    ca.add_argument("--store", default=None, help="directory of evaluated points (default: case 'store' or OUT/points)")
+    ca.add_argument("--jobs", type=int, default=None, help="parallel jobs (default: YADE_LAB_JOBS or 1)")
+    ca.add_argument("--budget", type=int, default=None, help="parameter points to evaluate (default: case 'budget')")
+    ca.set_defaults(func=_cmd_calibrate)
+    se = sub.add_parser("sensitivity", help="one-at-a-time or Morris sensitivity of features to card parameters")
+    se.add_argument("case", help="case file (YAML)")
+    se.add_argument("--out", required=True)
+    se.add_argument("--method", choices=("oat", "morris"), default=None, help="default: case sensitivity.method or oat")
+    se.add_argument("--store", default=None)
+    se.add_argument("--jobs", type=int, default=None)
+    se.set_defaults(func=_cmd_sensitivity)
     a = ap.parse_args(argv)
     try:
         return a.func(a)

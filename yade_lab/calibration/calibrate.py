@@ -1,0 +1,192 @@
+"""``calibrate(case, out)``: fit the case's free card parameters to its measured data.
+
+Steps: the optimiser (optimize.py) on the objective (objective.py) of the lab model (model.py);
+then the calibrated point again at the case's extra packing ``seeds`` (the noise estimate); then
+the parameter uncertainty from the local curvature of the fitted response surfaces scaled by that
+noise (``optimize.parameter_covariance``); then the outputs in ``out``:
+
+* ``material-calibrated.yaml``: the calibrated card (``cards.dump_card``);
+* ``calibration.json``: parameters (start, calibrated, standard deviation, 95 % interval, bounds),
+  objective before (start point) and after (calibrated point: main seed, and mean / spread over
+  the seeds), features before and after, evaluations spent and reused, wall time, stop reason;
+* ``points.csv``: every evaluated point and its objective;
+* ``fit-<experiment>.png`` (measured, before, after) and ``history.png``.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+
+import numpy as np
+
+from ..cards import dump_card
+from ..fileio import atomic_write_json
+from . import objective as obj
+from .model import LabModel
+from .optimize import Space, optimize, parameter_covariance
+from .plots import plot_fit, plot_history
+
+
+def calibrate(case, out: str, store: str | None = None, jobs: int | None = None, budget: int | None = None,
+              log=print, model=None) -> dict:
+    t0 = time.perf_counter()
+    os.makedirs(out, exist_ok=True)
+    store = store or case.store or os.path.join(out, "points")
+    model = model or LabModel(case, store, jobs=jobs, log=log)
+    space = Space(case.parameters)
+    measured = case.measured
+    cache = {}
+
+    def evaluate_points(points, seeds=None):
+        sims = model.simulate_many(points, seeds)
+        evs = [obj.evaluate(measured, s, case.weights, model.blocks) for s in sims]
+        return sims, evs
+
+    def evaluate(us):
+        points = [space.from_unit(u) for u in us]
+        sims, evs = evaluate_points(points)
+        for u, s, e in zip(us, sims, evs):
+            cache[tuple(np.round(u, 12))] = (s, e)
+        return [(e.residuals, e.weights) for e in evs]
+
+    budget = budget or case.budget
+    log(f"[calibrate] case {case.path}: {len(measured)} condition(s), free {', '.join(space.names)}"
+        f"{'; fixed ' + ', '.join(f'{k}={v:g}' for k, v in case.fixed.items()) if case.fixed else ''}; "
+        f"budget {budget} points, {model.jobs if hasattr(model, 'jobs') else 1} parallel job(s); store {store}")
+    start_u = space.to_unit(case.start_values)
+    res = optimize(evaluate, space, start_u, budget=budget, batch=case.batch, initial_points=case.initial_points,
+                   tolerance=case.tolerance, seed=case.seed, log=log)
+    first, best = res.history[0], res.best_point
+    sim_before, ev_before = cache[tuple(np.round(first["u"], 12))]
+    sim_after, ev_after = cache[tuple(np.round(best["u"], 12))]
+    best_params = space.from_unit(best["u"])
+
+    # noise: the calibrated point at the extra packing seeds
+    noise = {"seeds": [case.seed] + list(case.seeds)}
+    evs = [ev_after]
+    if case.seeds:
+        log(f"[calibrate] noise: calibrated point at packing seeds {case.seeds}")
+        _, extra = evaluate_points([best_params] * len(case.seeds), list(case.seeds))
+        evs += extra
+    Js = np.array([e.value for e in evs])
+    noise.update(objective=[float(j) for j in Js], objective_mean=float(Js.mean()),
+                 objective_std=float(Js.std(ddof=1)) if len(Js) > 1 else None,
+                 objective_min=float(Js.min()), objective_max=float(Js.max()))
+    R = np.array([e.residuals for e in evs])
+    if len(evs) > 1:
+        sigma = R.std(axis=0, ddof=1)
+        noise["residual_std_source"] = f"sample standard deviation over {len(evs)} packing seeds"
+    else:
+        sigma = _fit_scatter(res, best["u"])
+        noise["residual_std_source"] = "no extra seeds: scatter of the evaluated points about the fitted surfaces"
+    noise["residual_std"] = {n: float(s) for n, s in zip(ev_after.names, sigma)}
+
+    # uncertainty from the local curvature of the fitted response surfaces
+    sur = res.surrogate
+    jac = sur.jacobian(best["u"])
+    cov_u, cov, ident = parameter_covariance(jac, ev_after.weights, sigma, space.scale(best["u"]))
+    params_out = {}
+    for i, p in enumerate(space.parameters):
+        sd = float(math.sqrt(max(cov[i, i], 0.0))) if ident[i] else None
+        sd_u = float(math.sqrt(max(cov_u[i, i], 0.0))) if ident[i] else None
+        entry = {"start": p.start, "calibrated": best_params[p.name], "std": sd, "bounds": [p.lower, p.upper],
+                 "scale": p.scale, "identifiable": bool(ident[i])}
+        if sd_u is not None:
+            u = best["u"][i]
+            entry["interval_95"] = [p.from_unit(max(0.0, u - 1.96 * sd_u)), p.from_unit(min(1.0, u + 1.96 * sd_u))]
+            entry["at_bound"] = bool(u <= 1e-6 or u >= 1 - 1e-6)
+        params_out[p.name] = entry
+    corr = None
+    if all(ident) and space.dim > 1:
+        sd = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+        corr = (cov / np.outer(sd, sd)).round(4).tolist()
+
+    # outputs
+    card = case.start_card.with_values(**best_params)
+    card_path = os.path.join(out, "material-calibrated.yaml")
+    dump_card(card, card_path, header=f"calibrated by yade-lab calibrate from {case.card_path}\ncase: {case.path}\n"
+                                      f"objective J {ev_before.value:.4g} -> {ev_after.value:.4g} "
+                                      f"(mean over seeds {noise['objective_mean']:.4g})")
+    plots = []
+    for k, (a, b, _) in enumerate(model.blocks):
+        name = case.blocks[k].experiment
+        path = os.path.join(out, f"fit-{name}{'' if len(model.blocks) == 1 else f'-{k}'}.png")
+        plots.append(plot_fit(measured[a:b], {"before": sim_before[a:b], "after": sim_after[a:b]}, path,
+                              title=f"{name}: J {ev_before.value:.3g} -> {ev_after.value:.3g}"))
+    plots.append(plot_history([h["objective"] for h in res.history], os.path.join(out, "history.png")))
+    _write_points(os.path.join(out, "points.csv"), res, space)
+    counts = model.counts() if hasattr(model, "counts") else {}
+    summary = {
+        "case": case.summary(),
+        "parameters": params_out,
+        "parameter_correlation": corr,
+        "uncertainty_method": "Gauss-Newton curvature of the fitted response surfaces of the residuals at the "
+                              "calibrated point, scaled by the seed-to-seed residual noise (sandwich covariance, "
+                              "docs/calibration.md)",
+        "objective": {"definition": "weighted RMS of the normalised feature residuals (docs/calibration.md)",
+                      "before": ev_before.value, "after": ev_after.value,
+                      "after_mean_over_seeds": noise["objective_mean"],
+                      "surrogate_after": sur.objective(best["u"])},
+        "noise": noise,
+        "features_before": [f.to_dict() for f in ev_before.features],
+        "features_after": [f.to_dict() for f in ev_after.features],
+        "evaluations": {"budget": budget, "points": len(res.history), "best_index": res.best,
+                        "stop_reason": res.stop_reason, "noise_points": len(case.seeds), **counts},
+        "material_out": card_path,
+        "plots": plots,
+        "store": os.path.abspath(store),
+        "wall_time_s": round(time.perf_counter() - t0, 2),
+    }
+    atomic_write_json(os.path.join(out, "calibration.json"), _clean(summary))
+    spread = "" if noise["objective_std"] is None else f" +- {noise['objective_std']:.2g}"
+    fitted = ", ".join(f"{k}={v['calibrated']:.4g}" + ("" if v["std"] is None else f" +- {v['std']:.2g}")
+                       for k, v in params_out.items())
+    log(f"[calibrate] done: J {ev_before.value:.4g} -> {ev_after.value:.4g} (seeds mean {noise['objective_mean']:.4g}"
+        f"{spread}); {fitted}; {counts.get('points_simulated', '?')} point(s) simulated, "
+        f"{counts.get('points_reused', '?')} reused; {summary['wall_time_s']:.0f} s")
+    log(f"[calibrate] results: {os.path.abspath(out)} (calibration.json, material-calibrated.yaml, *.png)")
+    return summary
+
+
+def _fit_scatter(res, u_best):
+    U = np.array([h["u"] for h in res.history])
+    R = np.array([h["residuals"] for h in res.history])
+    pred = np.array([res.surrogate.residuals(u) for u in U])
+    w = np.exp(-0.5 * np.sum((U - u_best) ** 2, axis=1) / res.surrogate.bandwidth ** 2)
+    n_par = res.surrogate.coef.shape[0]
+    dof = max(1.0, w.sum() - n_par)
+    return np.sqrt(np.sum(w[:, None] * (R - pred) ** 2, axis=0) / dof)
+
+
+def _write_points(path, res, space):
+    with open(path, "w", newline="") as fh:
+        wr = csv.writer(fh)
+        wr.writerow(["index", "batch"] + space.names + ["objective"])
+        for h in res.history:
+            vals = space.from_unit(h["u"])
+            wr.writerow([h["index"], h["batch"]] + [vals[n] for n in space.names] + [f"{h['objective']:.6g}"])
+
+
+def _clean(obj_):
+    if isinstance(obj_, dict):
+        return {str(k): _clean(v) for k, v in obj_.items()}
+    if isinstance(obj_, (list, tuple)):
+        return [_clean(v) for v in obj_]
+    if isinstance(obj_, np.ndarray):
+        return _clean(obj_.tolist())
+    if isinstance(obj_, (np.floating, float)):
+        v = float(obj_)
+        return v if math.isfinite(v) else None
+    if isinstance(obj_, np.integer):
+        return int(obj_)
+    if isinstance(obj_, np.bool_):
+        return bool(obj_)
+    return obj_
+
+
+def load_json(path):
+    with open(path) as fh:
+        return json.load(fh)

@@ -1,0 +1,305 @@
+"""An optimiser for noisy, expensive least-squares objectives: response surfaces in a trust region.
+
+Why not a library: SALib and GrainLearning would pull a second numpy from PyPI (pip's dry run
+wants numpy 2.x), which YADE cannot share, and scipy's optimisers assume a smooth, cheap function:
+a finite-difference gradient of a DEM objective measures its noise. So this module follows the
+response-surface methodology of DEM calibration, built on scipy and numpy:
+
+1. **Design.** The starting point and a Latin hypercube (``scipy.stats.qmc.LatinHypercube``,
+   seeded) of ``initial_points - 1`` points over the whole parameter box, in unit coordinates
+   (log10 of the value for log-scaled parameters), evaluated together.
+2. **Response surfaces.** Every normalised residual r_k of the objective (objective.py) gets its
+   own surface: a quadratic (linear while too few points are near) in the parameters, fitted by
+   kernel-weighted least squares to all evaluated points, the kernel a Gaussian of width 2*Delta
+   around the current best point (so the fit is local, and averages the DEM noise of nearby
+   points instead of interpolating it). Residuals, not the objective, are modelled: each feature
+   is close to linear in the parameters, where J^2 = sum w r^2 is not.
+3. **Trust region.** The predicted objective sum_k w_k r_k(u)^2 / sum w is minimised (L-BFGS-B,
+   several starts) inside the box ``center +- Delta``; a batch of ``batch`` points is evaluated
+   together (in parallel through the runner): that minimiser, plus points scattered around it
+   within Delta/2 that keep the local fit well posed. The ratio of actual to predicted improvement
+   grows Delta (x2, at most 0.5, when > 0.75 and the step reached the border) or shrinks it (/2,
+   when < 0.25).
+4. **Stop** when the budget of points is spent, the best objective is at or below ``tolerance``,
+   or Delta fell below ``min_delta`` without improvement.
+
+The result is the best evaluated point. ``Surrogate.jacobian`` gives d r_k / d u at any point,
+from which calibrate.py derives the parameter uncertainty (Gauss-Newton curvature of the fitted
+surface scaled by the seed-to-seed noise of the residuals).
+
+The optimiser sees only ``evaluate(list of unit points) -> list of (residuals, weights)``, so it
+runs on any model; points are rounded by ``space.round`` before evaluation (stable spec hashes),
+and the whole sequence is deterministic given the evaluations: a resumed run proposes the same
+points again and finds them stored.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+from scipy.stats import qmc
+
+
+class Space:
+    """Unit box of the free parameters (``case.FreeParameter``)."""
+
+    def __init__(self, parameters: list):
+        self.parameters = list(parameters)
+
+    @property
+    def names(self):
+        return [p.name for p in self.parameters]
+
+    @property
+    def dim(self):
+        return len(self.parameters)
+
+    def to_unit(self, values: dict) -> np.ndarray:
+        return np.array([p.to_unit(values[p.name]) for p in self.parameters], float)
+
+    def from_unit(self, u) -> dict:
+        return {p.name: p.from_unit(x) for p, x in zip(self.parameters, np.asarray(u, float))}
+
+    def round(self, u) -> np.ndarray:
+        return self.to_unit(self.from_unit(u))
+
+    def scale(self, u) -> np.ndarray:
+        """d(value)/du per parameter at u."""
+        return np.array([p.dvalue_du(x) for p, x in zip(self.parameters, np.asarray(u, float))], float)
+
+
+def _basis(U, center, quadratic):
+    U = np.atleast_2d(U) - center
+    cols = [np.ones(len(U))] + [U[:, i] for i in range(U.shape[1])]
+    if quadratic:
+        d = U.shape[1]
+        cols += [U[:, i] * U[:, j] for i in range(d) for j in range(i, d)]
+    return np.column_stack(cols)
+
+
+def _basis_grad(u, center, quadratic):
+    """d basis / d u: array (n_basis, d)."""
+    x = np.asarray(u, float) - center
+    d = len(x)
+    rows = [np.zeros(d)] + [np.eye(d)[i] for i in range(d)]
+    if quadratic:
+        for i in range(d):
+            for j in range(i, d):
+                g = np.zeros(d)
+                g[i] += x[j]
+                g[j] += x[i]
+                rows.append(g)
+    return np.array(rows)
+
+
+@dataclass
+class Surrogate:
+    """Kernel-weighted least-squares response surfaces of every residual."""
+
+    center: np.ndarray
+    coef: np.ndarray            # (n_basis, n_residuals)
+    quadratic: bool
+    weights: np.ndarray         # feature weights w_k
+    n_points: int
+    bandwidth: float
+
+    def residuals(self, u) -> np.ndarray:
+        return (_basis(u, self.center, self.quadratic) @ self.coef)[0]
+
+    def objective(self, u) -> float:
+        r = self.residuals(u)
+        return float(math.sqrt(max(0.0, np.sum(self.weights * r * r) / self.weights.sum())))
+
+    def f2(self, u) -> float:
+        r = self.residuals(u)
+        return float(np.sum(self.weights * r * r) / self.weights.sum())
+
+    def jacobian(self, u) -> np.ndarray:
+        """d r_k / d u_j, shape (n_residuals, d)."""
+        return (_basis_grad(u, self.center, self.quadratic).T @ self.coef).T
+
+
+def fit_surrogate(U, R, weights, center, bandwidth, ridge=1e-6) -> Surrogate:
+    U, R = np.atleast_2d(np.asarray(U, float)), np.atleast_2d(np.asarray(R, float))
+    d = U.shape[1]
+    dist2 = np.sum((U - center) ** 2, axis=1)
+    omega = np.exp(-0.5 * dist2 / bandwidth ** 2)
+    near = int(np.sum(omega > 0.1))
+    n_quad = 1 + d + d * (d + 1) // 2
+    quadratic = near >= n_quad + 1
+    A = _basis(U, center, quadratic)
+    sw = np.sqrt(omega)[:, None]
+    reg = ridge * np.eye(A.shape[1])
+    reg[0, 0] = 0.0
+    lhs = np.vstack([A * sw, reg])
+    rhs = np.vstack([R * sw, np.zeros((A.shape[1], R.shape[1]))])
+    coef, *_ = np.linalg.lstsq(lhs, rhs, rcond=None)
+    return Surrogate(np.asarray(center, float), coef, quadratic, np.asarray(weights, float), len(U), bandwidth)
+
+
+@dataclass
+class Result:
+    history: list = field(default_factory=list)   # dicts: index, batch, u, residuals, objective
+    best: int = 0
+    surrogate: Surrogate | None = None
+    deltas: list = field(default_factory=list)
+    stop_reason: str = ""
+
+    @property
+    def best_point(self) -> dict:
+        return self.history[self.best]
+
+
+def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initial_points: int | None = None,
+             tolerance: float = 0.0, seed: int = 1, delta0: float = 0.25, min_delta: float = 0.01,
+             log=print) -> Result:
+    """Minimise J over the unit box (see the module docstring); ``evaluate(list of u) -> list of
+    (residuals array, weights array)``."""
+    d = space.dim
+    rng = np.random.default_rng(seed)
+    res = Result()
+    n0 = initial_points or max(2 * d + 1, 4)
+    n0 = max(1, min(n0, budget))
+    design = [space.round(start_u)]
+    if n0 > 1:
+        lhs = qmc.LatinHypercube(d=d, seed=seed).random(n0 - 1)
+        design += [space.round(u) for u in lhs]
+    weights = None
+
+    def run(points, batch_no):
+        nonlocal weights
+        out = evaluate(points)
+        for u, (r, w) in zip(points, out):
+            r, w = np.asarray(r, float), np.asarray(w, float)
+            if weights is None:
+                weights = w
+            J = float(math.sqrt(np.sum(w * r * r) / w.sum())) if w.sum() > 0 else 0.0
+            res.history.append({"index": len(res.history), "batch": batch_no, "u": np.asarray(u, float),
+                                "residuals": r, "objective": J})
+        return [h["objective"] for h in res.history[-len(points):]]
+
+    run(design, 0)
+    res.best = int(np.argmin([h["objective"] for h in res.history]))
+    delta = delta0
+    res.deltas.append(delta)
+    log(f"[calibrate] design: {len(design)} points, best J = {res.history[res.best]['objective']:.4g} at "
+        f"{_fmt(space.from_unit(res.history[res.best]['u']))}")
+    batch_no = 0
+    stalls = 0
+    while True:
+        best = res.history[res.best]
+        if best["objective"] <= tolerance:
+            res.stop_reason = f"objective {best['objective']:.4g} <= tolerance {tolerance:g}"
+            break
+        if len(res.history) >= budget:
+            res.stop_reason = f"budget of {budget} points spent"
+            break
+        if delta < min_delta and stalls >= 2:
+            res.stop_reason = f"trust region below {min_delta:g} without improvement (converged within noise)"
+            break
+        batch_no += 1
+        center = best["u"]
+        sur = _fit(res, weights, center, delta)
+        lo, hi = np.maximum(0.0, center - delta), np.minimum(1.0, center + delta)
+        u_star = _minimise(sur, center, lo, hi, rng)
+        u_star = space.round(u_star)
+        n_new = min(batch, budget - len(res.history))
+        pts = []
+        if _fresh(u_star, res, pts):
+            pts.append(u_star)
+        tries = 0
+        while len(pts) < n_new and tries < 50:
+            tries += 1
+            cand = space.round(np.clip(u_star + rng.uniform(-0.5, 0.5, d) * delta, 0.0, 1.0))
+            if _fresh(cand, res, pts):
+                pts.append(cand)
+        if not pts:
+            delta *= 0.5
+            stalls += 1
+            res.deltas.append(delta)
+            if delta < min_delta / 4:
+                res.stop_reason = "no new point to evaluate near the optimum"
+                break
+            continue
+        predicted_c, predicted_s = sur.f2(center), sur.f2(u_star)
+        old = best["objective"]
+        run(pts, batch_no)
+        res.best = int(np.argmin([h["objective"] for h in res.history]))
+        new = res.history[res.best]["objective"]
+        actual = old ** 2 - new ** 2
+        pred = predicted_c - predicted_s
+        rho = actual / pred if pred > 1e-15 else (1.0 if actual > 0 else 0.0)
+        on_border = bool(np.any(np.abs(u_star - center) > 0.9 * delta))
+        if rho > 0.75 and on_border:
+            delta = min(0.5, 2 * delta)
+        elif rho < 0.25:
+            delta = max(delta / 2, min_delta / 2)
+        stalls = 0 if new < old else stalls + 1
+        res.deltas.append(delta)
+        log(f"[calibrate] batch {batch_no}: {len(pts)} point(s), J = "
+            f"{', '.join(f'{h:.4g}' for h in (x['objective'] for x in res.history[-len(pts):]))}; best J = {new:.4g} "
+            f"at {_fmt(space.from_unit(res.history[res.best]['u']))}; trust radius {delta:.3g}; "
+            f"{len(res.history)}/{budget} points")
+    res.surrogate = _fit(res, weights, res.history[res.best]["u"], max(delta, 0.05))
+    return res
+
+
+def _fit(res, weights, center, delta):
+    U = np.array([h["u"] for h in res.history])
+    R = np.array([h["residuals"] for h in res.history])
+    return fit_surrogate(U, R, weights, center, bandwidth=max(2 * delta, 0.05))
+
+
+def _minimise(sur, center, lo, hi, rng):
+    starts = [np.clip(center, lo, hi)] + [rng.uniform(lo, hi) for _ in range(4)]
+    best_u, best_f = np.clip(center, lo, hi), sur.f2(np.clip(center, lo, hi))
+    for x0 in starts:
+        try:
+            r = minimize(sur.f2, x0, method="L-BFGS-B", bounds=list(zip(lo, hi)))
+        except (ValueError, np.linalg.LinAlgError):
+            continue
+        if r.fun < best_f - 1e-15:
+            best_u, best_f = np.asarray(r.x, float), float(r.fun)
+    return best_u
+
+
+def _fresh(u, res, pending, tol=1e-6):
+    for h in res.history:
+        if np.max(np.abs(h["u"] - u)) < tol:
+            return False
+    return all(np.max(np.abs(p - u)) >= tol for p in pending)
+
+
+def _fmt(values: dict) -> str:
+    return ", ".join(f"{k}={v:.4g}" for k, v in values.items())
+
+
+def parameter_covariance(jac_u, weights, sigma, scale) -> tuple:
+    """Covariance of the calibrated parameters (physical units) from the local curvature.
+
+    jac_u: d r_k / d u (n_residuals x d) of the fitted surfaces at the optimum; weights: w_k;
+    sigma: seed-to-seed standard deviation of each residual; scale: d value / d u per parameter.
+    The weighted least-squares estimate u* = argmin sum w r^2 moves, to first order, by
+    du = -(J^T W J)^-1 J^T W dr for a residual perturbation dr, so with independent residual noise
+    Sigma = diag(sigma^2) its covariance is the sandwich (J^T W J)^-1 J^T W Sigma W J (J^T W J)^-1.
+    Returns (cov_u, cov_values, identifiable flags).
+    """
+    J = np.atleast_2d(np.asarray(jac_u, float))
+    W = np.diag(np.asarray(weights, float))
+    S = np.diag(np.asarray(sigma, float) ** 2)
+    H = J.T @ W @ J
+    d = H.shape[0]
+    ident = np.ones(d, bool)
+    try:
+        ev = np.linalg.eigvalsh(H)
+        if ev.min() <= 1e-12 * max(ev.max(), 1e-300):
+            raise np.linalg.LinAlgError
+        Hi = np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        Hi = np.linalg.pinv(H)
+        ident = np.abs(np.diag(H)) > 1e-12 * max(float(np.max(np.abs(np.diag(H)))), 1e-300)
+    cov_u = Hi @ J.T @ W @ S @ W @ J @ Hi
+    D = np.diag(np.asarray(scale, float))
+    return cov_u, D @ cov_u @ D, ident
