@@ -33,7 +33,8 @@ Stages (each recorded with its steps and wall time):
    step loop): the disk's velocity for the next chunk is
    ``v = -servo_gain * (F_target - F) / (K_c * chunk * dt)``, K_c = the sum of kn of the disk's
    contacts (an upper bound of the specimen's stiffness, so the servo under-corrects and is stable),
-   capped at ``v_max = rate * H`` with the rate from ``prepare_inertial_number``. Converged when
+   plus an integral term (``servo_integral``) so that a steady contraction or dilation in shear is
+   followed without a lagging stress error, capped at ``v_max = rate * H`` with the rate from ``prepare_inertial_number``. Converged when
    (a) the normal stress is within ``servo_tolerance`` of sigma_n, (b) the top disk moved less
    than ``settle_displacement`` x d over the last ``settle_window`` steps (vertical displacement
    stopped), (c) the unbalanced force is below ``unbalanced_tolerance``; all three at once, within
@@ -217,15 +218,18 @@ class ShearBox:
         for i in self.lower_half:
             O.bodies[i].state.vel = (vx, 0, 0)
 
-    def servo_velocity(self, target_pa, chunk_steps, gain, v_max) -> float:
-        """Top disk velocity (m/s, + up) that removes ``gain`` of the force error in one chunk."""
+    def servo_velocity(self, target_pa, chunk_steps, gain, v_max, integral=0.0) -> float:
+        """Top disk velocity (m/s, + up): proportional part removing ``gain`` of the force error in one chunk
+        against the disk's contact stiffness, plus an integral part (``integral`` x the proportional part
+        accumulated over chunks) that follows a steady contraction or dilation without a lagging error."""
         O = load_yade().O
         err = target_pa * self.geo["area"] - self.force([self.top])[2]  # > 0: too little force, move down
         k = self.top_stiffness()
         if k <= 0:
             return -v_max
-        v = -gain * err / (k * chunk_steps * O.dt)
-        return float(np.clip(v, -v_max, v_max))
+        vp = -gain * err / (k * chunk_steps * O.dt)
+        self.v_integral = float(np.clip(getattr(self, "v_integral", 0.0) + integral * vp, -v_max, v_max))
+        return float(np.clip(vp + self.v_integral, -v_max, v_max))
 
 
 def _deposit(card, params, seed, rho, log):
@@ -326,7 +330,7 @@ def _servo_stage(box, target, params, v_max, log, stage="compress"):
     start = O.iter
     hist = []  # (iter, top z)
     while True:
-        box.set_top_velocity(box.servo_velocity(target, chunk, gain, v_max))
+        box.set_top_velocity(box.servo_velocity(target, chunk, gain, v_max, params["servo_integral"]))
         O.run(chunk, True)
         check_finite(stage)
         s = box.normal_stress()
@@ -419,7 +423,7 @@ def run_direct_shear(card, params, seed, cache_dir=None, log=None) -> dict:
         if u >= u_max - 1e-12:
             break
         n = min(chunk, max(1, int(math.ceil((u_max - u) / v / O.dt))))
-        box.set_top_velocity(box.servo_velocity(sigma, n, params["servo_gain"], v_max))
+        box.set_top_velocity(box.servo_velocity(sigma, n, params["servo_gain"], v_max, params["servo_integral"]))
         O.run(n, True)
         check_finite("shear")
         k += 1

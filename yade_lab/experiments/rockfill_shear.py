@@ -39,17 +39,22 @@ PARAMS = {
                                      minimum=1e-5, maximum=1.0),
     "servo_gain": Param(0.3, "-", "fraction of the force error the servo removes per chunk (against the "
                                   "stiffness of the top disk's contacts)", minimum=1e-3, maximum=1.0),
+    "servo_integral": Param(0.1, "-", "integral gain of the servo (fraction of the proportional velocity "
+                                      "accumulated per chunk)", minimum=0.0, maximum=1.0),
     "servo_chunk": Param(20, "-", "steps between servo updates", minimum=1, maximum=100000, kind="int"),
     "settle_window": Param(2000, "-", "steps over which the top disk must have stopped", minimum=10, kind="int"),
     "settle_displacement": Param(0.002, "d", "largest top disk movement over settle_window, in particle "
                                              "diameters", minimum=1e-6, maximum=1.0),
-    "unbalanced_tolerance": Param(0.01, "-", "unbalanced force ratio for equilibrium (deposition, compression)",
+    "unbalanced_tolerance": Param(0.02, "-", "unbalanced force ratio for equilibrium at the end of compression",
                                   minimum=1e-6, maximum=1.0),
+    "deposition_unbalanced": Param(0.05, "-", "unbalanced force ratio ending the gravity deposition (the "
+                                              "compression that follows settles the specimen further)",
+                                   minimum=1e-6, maximum=1.0),
     "quasi_static_unbalanced": Param(0.1, "-", "median unbalanced force above which a shear is flagged not "
                                                "quasi-static", minimum=1e-6, maximum=10.0),
     "servo_step_budget": Param(400000, "-", "step budget per stage (deposition, compression)", minimum=100,
                                kind="int"),
-    "cloud_solid_fraction": Param(0.3, "-", "solid fraction of the random cloud before deposition",
+    "cloud_solid_fraction": Param(0.25, "-", "solid fraction of the random cloud before deposition",
                                   minimum=0.01, maximum=0.5),
     "deposition_friction": Param(1.0, "-", "inter-particle friction during gravity deposition (no rolling "
                                            "resistance): the specimen does not depend on the card's friction",
@@ -65,7 +70,7 @@ QUICK = {"box_scale": 0.5, "n_particles": 1040, "records": 60}
 #: test parameters that determine the deposited specimen (the rest vary within a series)
 PREPARATION_KEYS = ("n_particles", "reference_particles", "box_diameter", "upper_height", "lower_height",
                     "box_scale", "cloud_solid_fraction", "deposition_friction", "timestep_safety",
-                    "prepare_damping", "unbalanced_tolerance", "servo_step_budget")
+                    "prepare_damping", "deposition_unbalanced", "servo_step_budget")
 
 SERIES = [{"normal_stress_kpa": 50.0}, {"normal_stress_kpa": 75.0}, {"normal_stress_kpa": 100.0}]
 #: Table 4: shear strength (kPa) at 5 % shear strain
