@@ -53,3 +53,12 @@ calibrate:
 sensitivity:
 	@test -n "$(CASE)" || (echo "make sensitivity: give CASE=<case.yaml> OUT=<dir> [METHOD=oat|morris]" >&2; exit 2)
 	$(LAB) sensitivity $(CASE) --out $(if $(filter results/,$(OUT)),results/sensitivity/$(basename $(notdir $(CASE))),$(OUT)) $(JOBSFLAG) $(if $(METHOD),--method $(METHOD),)
+
+# rockfill sensitivity (seed 000 Figs. 9-11): three yade-batch tables at 75 kPa, then curves and a table
+.PHONY: rockfill-sensitivity
+RFS_OUT := $(if $(filter results/,$(OUT)),results/rockfill-sensitivity$(if $(QUICKFLAG),-quick,),$(OUT))
+rockfill-sensitivity:
+	$(LAB) batch scripts/rockfill_sensitivity_friction.table --out $(RFS_OUT)/friction $(QUICKFLAG) $(JOBSFLAG)
+	$(LAB) batch scripts/rockfill_sensitivity_stiffness.table --out $(RFS_OUT)/stiffness $(QUICKFLAG) $(JOBSFLAG)
+	$(LAB) batch scripts/rockfill_sensitivity_rolling.table --out $(RFS_OUT)/rolling $(QUICKFLAG) $(JOBSFLAG)
+	PYTHONPATH=. /usr/bin/python3 scripts/rockfill_sensitivity_report.py $(RFS_OUT)

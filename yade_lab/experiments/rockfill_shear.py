@@ -15,6 +15,8 @@ KIND = "direct_shear"
 DEFAULT_CARD = "materials/rockfill-seed000-table3.yaml"
 
 PARAMS = {
+    "tag": Param("", "-", "optional name appended to the run's label (keeps the CSVs of a sensitivity table "
+                          "at one normal stress apart)", kind="str"),
     "normal_stress_kpa": Param(75.0, "kPa", "normal stress held by the top disk", minimum=1e-3, maximum=1e5),
     "n_particles": Param(8317, "-", "number of spheres (paper: 8,317)", minimum=20, maximum=2_000_000, kind="int"),
     "reference_particles": Param(8317, "-", "particle count of the paper's full box (used to match a "
@@ -80,7 +82,8 @@ PAPER = {"normal_stress_kpa": [50.0, 75.0, 100.0],
 
 
 def label(params) -> str:
-    return f"shear-{params['normal_stress_kpa']:g}kpa"
+    tag = params.get("tag") or ""
+    return f"shear-{params['normal_stress_kpa']:g}kpa" + (f"-{tag}" if tag else "")
 
 
 def simulate(card, params, seed, cache_dir=None, log=None):

@@ -1,0 +1,129 @@
+"""Rockfill direct shear (seed 000, section 3): overlap area, series summary, and a tiny YADE box."""
+import math
+import os
+
+import numpy as np
+import pytest
+
+from yade_lab.post.shear import circle_overlap_area
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CARD = os.path.join(REPO, "materials", "rockfill-seed000-table3.yaml")
+
+
+# ---- overlap area of the two halves (no YADE) ------------------------------------------------------
+def test_overlap_area_hand_values():
+    # D = 600 mm box. d = 0: the full circle; d = 30 mm (5 % strain); d = R; d >= D: no overlap.
+    assert circle_overlap_area(0.6, 0.0) == pytest.approx(math.pi * 0.09, rel=1e-12)
+    # 2 R^2 acos(d/2R) - d/2 sqrt(4R^2 - d^2) = 0.18 acos(0.05) - 0.015 sqrt(0.3591)
+    assert circle_overlap_area(0.6, 0.03) == pytest.approx(0.2647508, rel=1e-6)
+    assert circle_overlap_area(0.6, 0.3) == pytest.approx(0.18 * math.pi / 3 - 0.15 * math.sqrt(0.27), rel=1e-12)
+    assert circle_overlap_area(0.6, 0.6) == 0.0
+    assert circle_overlap_area(0.6, 0.7) == 0.0
+    # symmetric in the sign of the offset, vectorised, and decreasing
+    a = circle_overlap_area(0.6, np.array([-0.03, 0.0, 0.03, 0.06]))
+    assert a[0] == pytest.approx(a[2])
+    assert np.all(np.diff(a[1:]) < 0)
+
+
+def test_overlap_area_at_5pct_is_93pct_of_the_box():
+    # the reduction of the shear plane at 5 % shear strain is 6.4 %: ignoring it would bias tau by that much
+    assert circle_overlap_area(0.6, 0.03) / (math.pi * 0.09) == pytest.approx(0.93636, abs=1e-4)
+
+
+# ---- experiment module (no YADE) ------------------------------------------------------------------
+def test_series_and_card():
+    from yade_lab.cards import load_card
+    from yade_lab.experiments import get_experiment
+    from yade_lab.lab import build_specs
+    exp = get_experiment("rockfill-shear")
+    card = load_card(CARD)
+    assert card["stiffness"] == 3e5 and card["friction"] == 1.0 and card["rolling_resistance"] == 0.2
+    assert card["wall_friction"] == 0.0 and card["diameter"] == 0.025 and card["stiffness_ratio"] == 1.0
+    specs = build_specs("rockfill-shear", quick=True)
+    assert [s.params["normal_stress_kpa"] for s in specs] == [50.0, 75.0, 100.0]
+    assert len({s.run_id for s in specs}) == 3
+    assert exp.label(specs[0].params) == "shear-50kpa"
+
+
+def test_series_summary_against_table4():
+    from yade_lab.experiments import rockfill_shear as exp
+    post = {"series": {"direct_shear": {"at_5pct": {
+        "normal_stress_kpa": [50.0, 75.0, 100.0], "shear_strength_kpa": [55.0, 68.8, 85.5],
+        "envelope": {"c_kpa": 20.0, "phi_deg": 31.0, "r2": 0.99}}}}}
+    out = exp.series_summary(post)
+    assert out["strength_basis"] == "at 5 % shear strain"
+    assert out["mohr_coulomb"]["phi_deg"] == 31.0
+    rows = out["table"]
+    assert [r["measured_kpa"] for r in rows] == [61.0, 70.2, 87.6]
+    assert rows[0]["lab_relative_error"] == pytest.approx((55 - 61) / 61, abs=1e-4)
+    assert rows[0]["lab_relative_error"] == rows[0]["paper_relative_error"]
+    # the paper's own envelope of Table 4 (simulated): tan(phi) = (85.5 - 55) / 50
+    assert out["paper_simulated_pfc_mohr_coulomb"]["phi_deg"] == pytest.approx(math.degrees(math.atan(0.61)),
+                                                                                abs=1e-6)
+
+
+# ---- a tiny box in YADE ---------------------------------------------------------------------------
+TINY = {"box_scale": 0.35, "n_particles": 360, "records": 30, "normal_stress_kpa": 75.0}
+
+
+@pytest.fixture(scope="module")
+def tiny_runs(tmp_path_factory):
+    """The same deposited specimen sheared with the Table 3 card and with rolling resistance 0."""
+    pytest.importorskip("yaml")
+    from yade_lab.cards import load_card
+    from yade_lab.experiments import rockfill_shear as exp
+    from yade_lab.spec import validate_params
+    try:
+        from yade_lab.engine import load_yade
+        load_yade()
+    except Exception as exc:  # pragma: no cover
+        pytest.skip(f"YADE not available: {exc}")
+    cache = str(tmp_path_factory.mktemp("rockfill-cache"))
+    card = load_card(CARD)
+    params = validate_params(exp.PARAMS, TINY)
+    with_rr = exp.simulate(card, params, 7, cache_dir=cache)
+    without = exp.simulate(card.with_values(rolling_resistance=0.0), params, 7, cache_dir=cache)
+    return with_rr, without
+
+
+@pytest.mark.yade
+def test_same_specimen(tiny_runs):
+    a, b = tiny_runs
+    assert a["info"]["preparation"]["cached"] is False
+    assert b["info"]["preparation"]["cached"] is True
+    assert a["info"]["preparation"]["key"] == b["info"]["preparation"]["key"]
+    assert a["info"]["particles"] == b["info"]["particles"] == TINY["n_particles"]
+
+
+@pytest.mark.yade
+def test_normal_stress_held(tiny_runs):
+    for run in tiny_runs:
+        sn = run["series"]["normal_stress"]
+        assert run["checks"]["servo"]["ok"]
+        assert run["checks"]["normal_stress_held"]["ok"], run["checks"]["normal_stress_held"]
+        assert np.max(np.abs(sn / 75e3 - 1)) <= 0.05
+        assert run["checks"]["particles_contained"]["ok"]
+
+
+@pytest.mark.yade
+def test_shear_stress_rises_with_strain(tiny_runs):
+    for run in tiny_runs:
+        s = run["series"]
+        g, tau = s["shear_strain"], s["shear_stress"]
+        assert g[-1] == pytest.approx(0.05, abs=1e-3)
+        assert np.all(np.diff(g) > 0)
+        n = len(tau)
+        # mobilisation: the first fifth carries less than the last fifth, and the curve's trend is rising
+        assert np.mean(tau[: n // 5]) < 0.6 * np.mean(tau[-n // 5:])
+        assert np.polyfit(g, tau, 1)[0] > 0
+        assert tau[-1] > 0
+
+
+@pytest.mark.yade
+def test_rolling_resistance_raises_strength(tiny_runs):
+    a, b = tiny_runs
+    n = len(a["series"]["shear_stress"])
+    end_rr = np.mean(a["series"]["shear_stress"][-n // 4:])
+    end_0 = np.mean(b["series"]["shear_stress"][-n // 4:])
+    assert end_rr > end_0 * 1.05, (end_rr, end_0)
