@@ -167,3 +167,15 @@ def series_summary(post: dict) -> dict:
         env = mohr_coulomb_envelope(sn, np.array(PAPER[f"{key}_kpa"]) * 1e3)
         out[f"paper_{key}_mohr_coulomb"] = {"c_kpa": env["c_pa"] / 1e3, "phi_deg": env["phi_deg"]}
     return out
+
+
+def params_for_condition(metadata: dict, source: str = "<measured>") -> dict:
+    """Test parameters reproducing a measured direct shear test from its CSV metadata (normal stress)."""
+    from ..errors import LabInputError
+    try:
+        normal = float(metadata["normal_stress_kpa"])
+    except (KeyError, TypeError, ValueError):
+        raise LabInputError(source, "normal_stress_kpa", "a direct shear test needs its normal stress in kPa") from None
+    if normal <= 0:
+        raise LabInputError(source, "normal_stress_kpa", f"must be > 0 kPa, got {normal:g}")
+    return {"normal_stress_kpa": normal}
