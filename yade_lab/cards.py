@@ -70,6 +70,11 @@ SCHEMA: dict[str, Key] = {
                         exclusive_min=True, maximum=30000.0),
     "density": Key("kg/m3", "particle density (instead of bulk_density)", None, minimum=0.0, exclusive_min=True,
                    maximum=30000.0),
+    "particle_shape": Key("-", "sphere, or clump: each particle a rigid dyad of two equal overlapping spheres "
+                                "of the same volume (irregular shape)", "sphere", kind="str",
+                          choices=("sphere", "clump")),
+    "clump_aspect_ratio": Key("-", "length / width of a clump particle (1 = sphere)", 1.0, minimum=1.0,
+                              maximum=3.0),
     "damping": Key("-", "YADE local non-viscous damping coefficient", 0.2, minimum=0.0, maximum=0.99),
 }
 

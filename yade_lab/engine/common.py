@@ -26,6 +26,8 @@ def contact_stress_tensor(volume: float, first_sphere_id: int = 0) -> np.ndarray
     """
     Y = load_yade()
     O = Y.O
+    if any(b.isClump for b in O.bodies):
+        return _contact_stress_rigid(volume, first_sphere_id)
     tensors = Y.utils.bodyStressTensors()
     total = np.zeros((3, 3))
     for b in O.bodies:
@@ -33,6 +35,29 @@ def contact_stress_tensor(volume: float, first_sphere_id: int = 0) -> np.ndarray
             continue
         vol = 4.0 / 3.0 * math.pi * b.shape.radius ** 3
         total += mat3_to_np(tensors[b.id]) * vol
+    return total / volume
+
+
+def _contact_stress_rigid(volume, first_sphere_id):
+    """Love-Weber stress with clumps: each contact force's lever arm runs from the rigid particle's
+    centre (the clump's, for a clump member) to the contact point."""
+    Y = load_yade()
+    O = Y.O
+    total = np.zeros((3, 3))
+    for i in O.interactions:
+        if not i.isReal:
+            continue
+        f = np.array(i.phys.normalForce + i.phys.shearForce)  # force on id2; -f on id1
+        c = np.array(i.geom.contactPoint)
+        for bid, sign in ((i.id1, -1.0), (i.id2, 1.0)):
+            if bid < first_sphere_id:
+                continue
+            b = O.bodies[bid]
+            ref = O.bodies[b.clumpId].state.pos if b.isClumpMember else b.state.pos
+            x = np.array(b.state.pos)
+            arm = (c - x) if bid == i.id1 or not O.periodic else (c - (x + np.array(O.cell.hSize * i.cellDist)))
+            arm = arm + (x - np.array(ref))
+            total += sign * np.outer(f, arm)
     return total / volume
 
 

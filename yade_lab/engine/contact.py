@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from . import load_yade
 
 
@@ -180,3 +182,39 @@ def _find_functor(label):
 
 def find_functor(label):
     return _find_functor(label)
+
+
+def dyad_geometry(volume: float, aspect_ratio: float) -> tuple[float, float]:
+    """Member radius r and centre distance s (m) of a two-sphere clump of solid ``volume`` (m3) and
+    length/width ``aspect_ratio`` = (2 r + s) / (2 r): the union volume 2 V_sphere(r) - V_lens(r, s) is
+    solved for r (V_lens = pi (4 r + s)(2 r - s)^2 / 12), so the clump keeps the particle's mass."""
+    if aspect_ratio <= 1.0 + 1e-12:
+        r = (3.0 * volume / (4.0 * math.pi)) ** (1.0 / 3.0)
+        return r, 0.0
+    k = 2.0 * (aspect_ratio - 1.0)  # s = k r
+    unit = 2 * 4.0 / 3.0 * math.pi - (math.pi * (4 + k) * (2 - k) ** 2 / 12.0 if k < 2 else 0.0)
+    r = (volume / unit) ** (1.0 / 3.0)
+    return r, k * r
+
+
+def add_dyads(centres, radius_equivalent: float, aspect_ratio: float, material, rng):
+    """Add one clump (dyad) per centre with random orientation from ``rng``; returns the clump ids."""
+    Y = load_yade()
+    vol = 4.0 / 3.0 * math.pi * radius_equivalent ** 3
+    r, s = dyad_geometry(vol, aspect_ratio)
+    ids = []
+    for c in centres:
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        a = 0.5 * s * axis
+        members = [Y.utils.sphere(tuple(np.asarray(c) + a), r, material=material),
+                   Y.utils.sphere(tuple(np.asarray(c) - a), r, material=material)]
+        cid = Y.O.bodies.appendClumped(members, discretization=12)[0]
+        # YADE integrates the overlapping members on a grid (about 2 % scatter at discretization 12):
+        # rescale mass and inertia so every clump has exactly the particle's mass (mass balance)
+        clump = Y.O.bodies[cid]
+        factor = vol * material.density / clump.state.mass
+        clump.state.mass *= factor
+        clump.state.inertia = clump.state.inertia * factor
+        ids.append(cid)
+    return ids

@@ -30,8 +30,8 @@ import numpy as np
 from . import load_yade, yade_version
 from .common import (Stopwatch, check_finite, contact_stress_tensor, energy_snapshot, inertial_number,
                      shear_rate_for_inertial_number)
-from .contact import (BondBook, critical_timestep, interaction_loop, make_particle_material,
-                      make_wall_material, particle_density, radius_of)
+from .contact import (BondBook, add_dyads, critical_timestep, dyad_geometry, interaction_loop,
+                      make_particle_material, make_wall_material, particle_density, radius_of)
 from ..errors import RunFailed
 from ..spec import canonical_json
 
@@ -145,7 +145,12 @@ def _build_scene(card, params, seed, periodic):
     n = int(params["n_particles"])
     solid_fraction_vessel = n * 4.0 / 3.0 * math.pi * r ** 3 / geo["volume"]
     rho = particle_density(card, solid_fraction_vessel)
-    grow = (solid_fraction_vessel / params["cloud_solid_fraction"]) ** (1.0 / 3.0)
+    clumps = card["particle_shape"] == "clump"
+    r_cloud = r
+    if clumps:  # the cloud holds each dyad's bounding sphere, so no two clumps overlap at the start
+        rc, sc = dyad_geometry(4.0 / 3.0 * math.pi * r ** 3, card["clump_aspect_ratio"])
+        r_cloud = rc + 0.5 * sc
+    grow = (solid_fraction_vessel * (r_cloud / r) ** 3 / params["cloud_solid_fraction"]) ** (1.0 / 3.0)
     lx, ly = geo["side"] * grow, geo["height"] * grow
     sp = Y.pack.SpherePack()
     spread = 0.0
@@ -157,16 +162,21 @@ def _build_scene(card, params, seed, periodic):
     if periodic:
         O.periodic = True
         O.cell.hSize = Y.Matrix3(lx, 0, 0, 0, ly, 0, 0, 0, lx)
-        got = sp.makeCloud((0, 0, 0), (lx, ly, lx), rMean=r, rRelFuzz=spread, num=n, periodic=True, seed=seed)
+        got = sp.makeCloud((0, 0, 0), (lx, ly, lx), rMean=r_cloud, rRelFuzz=spread, num=n, periodic=True,
+                           seed=seed)
     else:
         wmat = make_wall_material(card)
         O.materials.append(wmat)
         walls = Y.utils.aabbWalls([Y.Vector3(0, 0, 0), Y.Vector3(lx, ly, lx)], thickness=0.1 * lx, material=wmat)
         O.bodies.append(walls)
-        got = sp.makeCloud((0, 0, 0), (lx, ly, lx), rMean=r, rRelFuzz=spread, num=n, seed=seed)
+        got = sp.makeCloud((0, 0, 0), (lx, ly, lx), rMean=r_cloud, rRelFuzz=spread, num=n, seed=seed)
     if got != n:
         raise RunFailed("generation_failed", f"makeCloud placed {got} of {n} spheres: lower cloud_solid_fraction")
-    sp.toSimulation(material=mat)
+    if clumps:
+        rng = np.random.default_rng(seed)
+        add_dyads([c for c, _ in sp], r, card["clump_aspect_ratio"], mat, rng)
+    else:
+        sp.toSimulation(material=mat)
     pressure = params["preconsolidation_kpa"] * 1e3
     max_rate = shear_rate_for_inertial_number(params["prepare_inertial_number"], 2 * r, rho, pressure)
     if periodic:
@@ -182,7 +192,8 @@ def _build_scene(card, params, seed, periodic):
     cell.ctrl = ctrl
     O.dt = 1e-12
     O.run(1, True)  # lets the controller measure the box before its wall speed is set
-    dt_scale = critical_timestep(card, rho, r * (1 - spread), bonded=True)
+    r_min = dyad_geometry(4.0 / 3.0 * math.pi * r ** 3, card["clump_aspect_ratio"])[0] if clumps else r
+    dt_scale = critical_timestep(card, rho, r_min * (1 - spread), bonded=True)
     O.dt = params["timestep_safety"] * dt_scale
     O.trackEnergy = True
     return cell, rho
@@ -253,13 +264,22 @@ def prepare(card, params, seed, cache_dir, log=None):
 
 
 def _solid_volume():
+    """Solid volume (m3): standalone spheres plus clumps (mass / density, overlaps counted once)."""
     Y = load_yade()
-    return sum(4.0 / 3.0 * math.pi * b.shape.radius ** 3 for b in Y.O.bodies if isinstance(b.shape, Y.Sphere))
+    vol = 0.0
+    for b in Y.O.bodies:
+        if b.isClump:
+            first = Y.O.bodies[list(b.shape.members.keys())[0]]
+            vol += b.state.mass / first.material.density
+        elif isinstance(b.shape, Y.Sphere) and not b.isClumpMember:
+            vol += 4.0 / 3.0 * math.pi * b.shape.radius ** 3
+    return vol
 
 
 def _n_spheres():
+    """Number of particles: standalone spheres plus clumps."""
     Y = load_yade()
-    return sum(1 for b in Y.O.bodies if isinstance(b.shape, Y.Sphere))
+    return sum(1 for b in Y.O.bodies if b.isClump or (isinstance(b.shape, Y.Sphere) and not b.isClumpMember))
 
 
 def run_triaxial(card, params, seed, cache_dir=None, log=None) -> dict:
