@@ -49,6 +49,16 @@ def _cmd_sensitivity(a):
     return 0
 
 
+def _cmd_diagnose(a):
+    from .diagnosis.workflow import diagnose
+    res = diagnose(a.case, a.out, jobs=a.jobs, store=a.store)
+    print(f"diagnosis: missing effect {res['missing_effect'] or 'null'}; gap {res['json']['gap_before']:.4g} -> "
+          f"{res['json']['gap_after']:.4g}; {res['counts']['runs_simulated']} simulations, {res['wall_time_s']:.0f} s")
+    print(f"report: {res['report']}")
+    print(f"diagnosis.json: {os.path.join(os.path.abspath(a.out), 'diagnosis.json')}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="yade-lab", description="virtual geotechnical laboratory on YADE")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -90,6 +100,12 @@ def main(argv=None) -> int:
     se.add_argument("--store", default=None)
     se.add_argument("--jobs", type=int, default=None)
     se.set_defaults(func=_cmd_sensitivity)
+    dg = sub.add_parser("diagnose", help="the discrepancy workflow: name the missing effect (docs/diagnosis.md)")
+    dg.add_argument("case", help="case file (YAML)")
+    dg.add_argument("--out", required=True)
+    dg.add_argument("--store", default=None, help="directory of simulated points (default: case 'store' or OUT/points)")
+    dg.add_argument("--jobs", type=int, default=None, help="parallel jobs (default: YADE_LAB_JOBS or 1)")
+    dg.set_defaults(func=_cmd_diagnose)
     a = ap.parse_args(argv)
     try:
         return a.func(a)

@@ -1,0 +1,499 @@
+"""``diagnose(case_path, out)``: find the disagreement, name the missing effect, add it, show the gap shrink.
+
+The workflow sees the case's measured CSV files and its starting card, nothing else. Steps:
+
+1. **Calibrate the existing parameters** (``calibration.calibrate``, the calibration package's
+   optimiser and objective) on the card as it is. *Existing* are the case's free parameters (the
+   calibration's defaults for the experiment when the case names none) minus the parameters of
+   effects that are off in the card: a card without bonds does not calibrate ``bond_strength``.
+2. **Disagreement** (``regions.py``): the region features of the calibrated model, simulated at the
+   case's packing seed and its noise seeds (``seeds``); the simulated value is the mean over the
+   seeds, the noise sigma_k the seed-to-seed standard deviation. Every feature's relative error and
+   whether it exceeds the noise, the gap per region and overall. If every region's gap is within its
+   noise gap, recalibrating the existing parameters explains the data: ``missing_effect`` is null.
+3. **Rank the candidates** (every registered effect that is off in the card, ``effects.py``). The
+   signature of an effect is computed by simulation: the calibrated model with the effect switched
+   on at its probe value (existing parameters held), at the same packing seeds (common random
+   numbers), minus the calibrated model: ``s = r(probe) - r(calibrated)``, a vector over the region
+   features. The existing parameters' own local response ``J`` (d r / d u of each free parameter in
+   the unit box) is fitted to the points the calibration evaluated (kernel-weighted least squares,
+   ``calibration.optimize.fit_surrogate``), at no extra cost. The score of an effect is the fraction
+   of the residual that a non-negative step along its signature removes, with the existing
+   parameters free to re-adjust within their bounds (linearised, weights w_k of the gap)::
+
+       base  = min_{beta in box}           || r + J beta ||_w^2
+       with  = min_{0<=alpha<=ALPHA_MAX, beta in box} || r + alpha s + J beta ||_w^2
+       score = 1 - with / base                (0: explains nothing, 1: explains all)
+
+   so an effect scores only for the part of the disagreement that the existing parameters cannot
+   produce. ``alpha`` estimates the effect's size in probe steps (the recalibration's start value),
+   ``sqrt(with)`` the gap after adding it (``gap_after`` of a candidate not recalibrated, marked
+   ``predicted``).
+4. **Add the best effect** when its score is at least ``MIN_SCORE`` (0.5): recalibrate its free
+   parameters together with the existing ones (``calibration.calibrate`` on a case whose card has the
+   effect on; starting at the calibrated values and the estimate). It is accepted when the measured
+   gap falls by at least ``MIN_REDUCTION`` (30 %, gap_after <= 0.7 gap_before); otherwise the next
+   candidate above ``MIN_SCORE`` is tried (at most ``max_tries``, 2). When none qualifies the result
+   is null with the explanation, never the least bad candidate.
+5. **Re-simulate** the final model at the same seeds: ``gap_after`` per region and overall, in the
+   same measure as ``gap_before`` (``regions.gap``).
+
+Case file: the calibration's case format (``calibration/case.py``), plus an optional
+``diagnosis:`` mapping (removed before the calibration validates the rest)::
+
+    diagnosis:
+      budget_existing: 10     # points of step 1 (default: the case's 'budget' if given, else 6 + 4 d)
+      budget_effect: 14       # points of step 4 (default 6 + 4 d, d = existing + effect parameters)
+      effects: [rolling_resistance, bond_cohesion]   # candidates (default: every available effect off in the card)
+      min_score: 0.5
+      min_reduction: 0.3
+      max_tries: 2
+      rank_within_noise: true # still compute the candidates' scores when the data are explained (report only)
+      probe: {rolling_resistance: 0.1}               # probe values by card key (default: effects.py)
+
+Every simulation goes through ``calibration.model.LabModel`` into one store (``<OUT>/points``), so
+a repeated diagnosis reuses every run, and the counts in the report are the runs actually simulated.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import os
+import time
+
+import numpy as np
+import yaml
+from scipy.optimize import lsq_linear
+
+from ..errors import LabInputError
+from ..calibration import defaults as cal_defaults
+from ..calibration.calibrate import calibrate
+from ..calibration.case import FreeParameter, validate_case
+from ..calibration.model import LabModel
+from ..calibration.optimize import Space, fit_surrogate
+from . import effects as fx
+from . import regions as rg
+
+MIN_SCORE = 0.5
+MIN_REDUCTION = 0.3
+MAX_TRIES = 2
+JACOBIAN_BANDWIDTH = 0.25
+
+OPTION_KEYS = ("budget_existing", "budget_effect", "effects", "min_score", "min_reduction", "max_tries",
+               "rank_within_noise", "probe")
+
+
+# --- the case -------------------------------------------------------------------------------------
+
+def load_diagnosis_case(path):
+    """(calibration Case, diagnosis options, raw mapping) of a case file with an optional 'diagnosis' block."""
+    path = os.fspath(path)
+    try:
+        with open(path, "r", encoding="utf-8") as fh:
+            raw = yaml.safe_load(fh.read())
+    except FileNotFoundError:
+        raise LabInputError(path, "<file>", "case file does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LabInputError(path, "<file>", f"cannot be read as UTF-8 text ({exc})") from None
+    except yaml.YAMLError as exc:
+        raise LabInputError(path, "<yaml>", f"is not valid YAML ({str(exc).splitlines()[0]})") from None
+    if not isinstance(raw, dict):
+        raise LabInputError(path, "<top level>", "a case file must be a YAML mapping of key: value")
+    raw = dict(raw)
+    opts = raw.pop("diagnosis", None) or {}
+    if not isinstance(opts, dict):
+        raise LabInputError(path, "diagnosis", f"must be a mapping ({', '.join(OPTION_KEYS)})")
+    for k in opts:
+        if k not in OPTION_KEYS:
+            raise LabInputError(path, f"diagnosis.{k}", f"unknown key (known: {', '.join(OPTION_KEYS)})")
+    for k in ("budget_existing", "budget_effect", "max_tries"):
+        if k in opts and (isinstance(opts[k], bool) or not isinstance(opts[k], int) or opts[k] < 1):
+            raise LabInputError(path, f"diagnosis.{k}", f"must be an integer >= 1, got {opts[k]!r}")
+    for k in ("min_score", "min_reduction"):
+        if k in opts and (isinstance(opts[k], bool) or not isinstance(opts[k], (int, float)) or not 0 <= opts[k] <= 1):
+            raise LabInputError(path, f"diagnosis.{k}", f"must be a number in [0, 1], got {opts[k]!r}")
+    if "effects" in opts:
+        if not isinstance(opts["effects"], list) or any(e not in fx.EFFECTS for e in opts["effects"]):
+            raise LabInputError(path, "diagnosis.effects", f"must be a list of effects from: {', '.join(fx.EFFECTS)}")
+        for e in opts["effects"]:
+            if not fx.EFFECTS[e].available:
+                raise LabInputError(path, "diagnosis.effects", f"effect {e} is not available in this lab's card schema")
+    if "probe" in opts:
+        names = fx.effect_parameter_names()
+        if not isinstance(opts["probe"], dict) or any(k not in names for k in opts["probe"]):
+            raise LabInputError(path, "diagnosis.probe", f"must map effect parameters ({', '.join(sorted(names))}) "
+                                                         "to probe values")
+    raw, dropped = _without_off_effect_parameters(raw, path)
+    case = validate_case(raw, path, require_parameters=False)
+    opts["_dropped"] = dropped
+    return case, opts, raw
+
+
+def _without_off_effect_parameters(raw, path):
+    """The case's free parameters (the calibration's defaults for the experiment when it names none)
+    without the keys of effects that are off in the starting card: those are the effects' to add."""
+    from ..calibration.case import _resolve
+    from ..cards import load_card
+    if "material" not in raw or "experiment" not in raw:
+        return raw, []
+    base = os.path.dirname(os.path.abspath(path))
+    card_path = _resolve(base, raw["material"])
+    if not os.path.exists(card_path):
+        return raw, []  # validate_case reports it
+    card = load_card(card_path)
+    off_names = {p.name for e in fx.off_effects(card) for p in e.parameters}
+    spec = raw.get("parameters")
+    if spec is None:
+        spec = list(cal_defaults.default_parameters(card["contact_model"], raw["experiment"]))
+    if isinstance(spec, list):
+        kept = [n for n in spec if n not in off_names]
+        dropped = [n for n in spec if n in off_names]
+    elif isinstance(spec, dict):
+        kept = {k: v for k, v in spec.items() if k not in off_names}
+        dropped = [k for k in spec if k in off_names]
+    else:
+        return raw, []
+    raw = dict(raw, parameters=kept)
+    return raw, dropped
+
+
+def existing_parameters(case, opts) -> tuple:
+    """(free existing parameters, the effect parameters left out because their effect is off in the card)."""
+    return list(case.parameters), list(opts.get("_dropped", []))
+
+
+# --- models and features --------------------------------------------------------------------------
+
+class RecordingModel(LabModel):
+    """LabModel that remembers every point it simulated (the calibration's history, for J)."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.record = []
+
+    def simulate_many(self, points, seeds=None):
+        out = super().simulate_many(points, seeds)
+        seeds = seeds or [None] * len(points)
+        for p, s, c in zip(points, seeds, out):
+            self.record.append((dict(p), s, c))
+        return out
+
+
+def block_features(case, sims) -> list:
+    """Region features of every block (experiment) of the case."""
+    feats, i = [], 0
+    multi = len(case.blocks) > 1
+    for b in case.blocks:
+        n = len(b.measured)
+        fs = rg.features(b.measured, sims[i:i + n])
+        if multi:
+            for f in fs:
+                f.condition = f"{b.name}:{f.condition}"
+        feats += fs
+        i += n
+    return feats
+
+
+def _ok(sims) -> bool:
+    return all(s is not None for s in sims)
+
+
+class Counter:
+    def __init__(self):
+        self.models = []
+
+    def add(self, m):
+        self.models.append(m)
+        return m
+
+    def totals(self) -> dict:
+        keys = ("points_simulated", "points_reused", "runs_simulated", "runs_reused", "runs_failed",
+                "simulation_wall_time_s")
+        out = {k: 0 for k in keys}
+        for m in self.models:
+            c = m.counts()
+            for k in keys:
+                out[k] += c.get(k, 0)
+        out["simulation_wall_time_s"] = round(out["simulation_wall_time_s"], 1)
+        return out
+
+
+def evaluate_at(model, case, params, seeds):
+    """(mean features over the seeds, sigma per feature, simulated curves per seed)."""
+    sims = model.simulate_many([params] * len(seeds), list(seeds))
+    good = [s for s in sims if _ok(s)]
+    if not good:
+        feats = block_features(case, sims[0])
+        return feats, np.full(len(feats), rg.NOISE_FLOOR), sims
+    runs = [block_features(case, s) for s in good]
+    return rg.mean_features(runs), rg.noise(runs) if len(runs) > 1 else np.full(len(runs[0]), rg.NOISE_FLOOR), sims
+
+
+# --- ranking ----------------------------------------------------------------------------------------
+
+def local_jacobian(record, space: Space, case, u_center, weights) -> np.ndarray:
+    """d r / d u of the region residuals w.r.t. the free existing parameters, fitted to the recorded
+    points of the main seed (kernel-weighted least squares around u_center); shape (n_features, d)."""
+    if space.dim == 0:
+        return np.zeros((len(weights), 0))
+    U, R = [], []
+    seen = set()
+    for params, seed, sims in record:
+        if seed not in (None, case.seed) or not _ok(sims):
+            continue
+        if set(params) != set(space.names):
+            continue  # signature probes and other points off the existing parameters' space
+        key = tuple(round(params[n], 12) for n in space.names)
+        if key in seen:
+            continue
+        seen.add(key)
+        U.append(space.to_unit(params))
+        R.append(rg.residuals(block_features(case, sims)))
+    if len(U) < space.dim + 1:
+        return np.zeros((len(weights), space.dim))
+    sur = fit_surrogate(np.array(U), np.array(R), weights, np.asarray(u_center, float), JACOBIAN_BANDWIDTH)
+    return sur.jacobian(np.asarray(u_center, float))
+
+
+def score_candidate(r, s, J, u, w, alpha_max: float = fx.ALPHA_MAX) -> dict:
+    """Fraction of the weighted residual removed by a step alpha >= 0 along signature s, the existing
+    parameters (Jacobian J at unit point u, box [0, 1]) re-adjusting (see the module docstring)."""
+    r, s, w = np.asarray(r, float), np.asarray(s, float), np.asarray(w, float)
+    J = np.zeros((len(r), 0)) if J is None else np.atleast_2d(np.asarray(J, float)).reshape(len(r), -1)
+    u = np.asarray(u, float).reshape(-1)
+    sw = np.sqrt(w)
+    lo_b, hi_b = -u, 1.0 - u
+    if J.shape[1]:
+        base_fit = lsq_linear(sw[:, None] * J, -sw * r, bounds=(lo_b, hi_b + 1e-12))
+        base = float(np.sum((sw * (r + J @ base_fit.x)) ** 2))
+    else:
+        base = float(np.sum((sw * r) ** 2))
+    A = np.column_stack([s, J]) * sw[:, None]
+    lo = np.concatenate([[0.0], lo_b])
+    hi = np.concatenate([[alpha_max], hi_b]) + 1e-12
+    if not np.any(s):
+        return {"score": 0.0, "alpha": 0.0, "beta": [0.0] * J.shape[1], "base": base, "with": base,
+                "predicted_gap": math.sqrt(base)}
+    fit = lsq_linear(A, -sw * r, bounds=(lo, hi))
+    alpha, beta = float(fit.x[0]), fit.x[1:]
+    with_ = float(np.sum((sw * (r + alpha * s + J @ beta)) ** 2))
+    score = 0.0 if base <= 1e-15 else max(0.0, 1.0 - with_ / base)
+    return {"score": float(score), "alpha": alpha, "beta": [float(b) for b in beta], "base": base, "with": with_,
+            "predicted_gap": math.sqrt(max(with_, 0.0))}
+
+
+# --- the workflow -----------------------------------------------------------------------------------
+
+def _round_params(space, params):
+    return space.from_unit(space.to_unit(params)) if space.dim else {}
+
+
+def _effect_probe(effect, card, measured, opts):
+    vals = effect.probe_values(card, measured)
+    for k, v in (opts.get("probe") or {}).items():
+        if k in vals:
+            vals[k] = float(v)
+    return vals
+
+
+def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str | None = None,
+             model_factory=None) -> dict:
+    """Run the whole workflow; writes <out>/diagnosis.json, report.md, plots, the card. Returns the result.
+
+    ``model_factory(case, store, jobs=, log=)`` builds the model of each stage (default
+    ``RecordingModel``, the lab); anything with LabModel's ``simulate_many``, ``blocks``, ``counts``
+    and a ``record`` list of (params, seed, curves) can stand in (the tests' analytic model)."""
+    factory = model_factory or RecordingModel
+    from .report import write_outputs
+    t0 = time.perf_counter()
+    case, opts, raw = load_diagnosis_case(case_path)
+    out = os.path.abspath(out)
+    os.makedirs(out, exist_ok=True)
+    store = store or case.store or os.path.join(out, "points")
+    measured = case.measured
+    seeds = [case.seed] + list(case.seeds)
+    counter = Counter()
+    min_score = float(opts.get("min_score", MIN_SCORE))
+    min_reduction = float(opts.get("min_reduction", MIN_REDUCTION))
+    max_tries = int(opts.get("max_tries", MAX_TRIES))
+    existing, dropped = existing_parameters(case, opts)
+    if dropped:
+        log(f"[diagnose] not calibrated as existing parameters (their effect is off in the card): {', '.join(dropped)}")
+    candidates_fx = [e for e in fx.off_effects(case.card) if e.name in (opts.get("effects") or fx.EFFECTS)]
+    log(f"[diagnose] case {case.path}: {len(measured)} condition(s) of {case.experiment}; existing parameters "
+        f"{', '.join(p.name for p in existing) or '(none)'}; candidate effects {', '.join(e.name for e in candidates_fx)}")
+    stages = {}
+
+    # 1. calibrate the existing parameters
+    d = len(existing)
+    budget1 = int(opts.get("budget_existing") or (case.budget if "budget" in raw else 6 + 4 * d))
+    case1 = dataclasses.replace(case, parameters=existing, store=store)
+    model1 = counter.add(factory(case1, store, jobs=jobs, log=log))
+    space1 = Space(existing)
+    if d:
+        t1 = time.perf_counter()
+        cal1 = calibrate(case1, os.path.join(out, "1-calibrate-existing"), store=store, jobs=jobs, budget=budget1,
+                         log=log, model=model1)
+        theta1 = {k: v["calibrated"] for k, v in cal1["parameters"].items()}
+        stages["calibrate_existing"] = {"parameters": cal1["parameters"], "objective": cal1["objective"],
+                                        "points": cal1["evaluations"]["points"], "budget": budget1,
+                                        "stop_reason": cal1["evaluations"]["stop_reason"],
+                                        "wall_time_s": round(time.perf_counter() - t1, 1)}
+    else:
+        theta1 = {}
+        stages["calibrate_existing"] = {"parameters": {}, "note": "no free existing parameter: the card as given"}
+    card1 = case1.start_card.with_values(**theta1)
+
+    # 2. the disagreement of the calibrated model, with the DEM noise over the packing seeds
+    log(f"[diagnose] disagreement of the calibrated model over packing seeds {seeds}")
+    feats1, sigma, sims1 = evaluate_at(model1, case1, theta1, seeds)
+    w = rg.feature_weights(feats1)
+    r1 = rg.residuals(feats1)
+    gap_before = rg.gap(feats1)
+    noise_check = rg.within_noise(feats1, sigma, len(seeds))
+    log(f"[diagnose] gap after calibrating the existing parameters: {gap_before['overall']:.4g} "
+        f"(noise gap {noise_check['noise_gap']:.3g}); "
+        + ", ".join(f"{k} {v['gap']:.3g}{'' if v['within_noise'] else ' *'}" for k, v in noise_check['regions'].items()))
+    explained = noise_check["all_within_noise"]
+
+    # 3. rank the candidates by their simulated signatures
+    candidates = []
+    u1 = space1.to_unit(theta1) if d else np.zeros(0)
+    J = local_jacobian(model1.record, space1, case1, u1, w)
+    if candidates_fx and (not explained or opts.get("rank_within_noise", True)):
+        for e in candidates_fx:
+            probe = _effect_probe(e, case.card, measured, opts)
+            log(f"[diagnose] signature of {e.name}: {', '.join(f'{k}={v}' for k, v in probe.items())} at seeds {seeds}")
+            pt = dict(theta1, **probe)
+            try:
+                fe, _, sims_e = evaluate_at(model1, case1, pt, seeds)
+            except LabInputError as exc:
+                candidates.append({"effect": e.name, "score": 0.0, "gap_after": None, "status": "failed",
+                                   "note": f"the probe card is invalid: {exc}"})
+                continue
+            if not all(_ok(s) for s in sims_e):
+                candidates.append({"effect": e.name, "score": 0.0, "gap_after": None, "status": "failed",
+                                   "note": "a signature simulation failed"})
+                continue
+            s_vec = rg.residuals(fe) - r1
+            sc = score_candidate(r1, s_vec, J, u1, w)
+            on = e.on_values(case.card, measured, alpha=sc["alpha"])
+            candidates.append({
+                "effect": e.name, "score": round(sc["score"], 4), "gap_after": round(sc["predicted_gap"], 4),
+                "gap_after_kind": "predicted", "status": "ranked", "alpha": round(sc["alpha"], 4),
+                "probe": probe, "estimate": {k: v for k, v in on.items() if k in {p.name for p in e.parameters}},
+                "signature": {f.key: float(x) for f, x in zip(feats1, s_vec)},
+                "signature_regions": rg.gap_of(s_vec, [f.region for f in feats1])["regions"],
+                "existing_step": dict(zip(space1.names, sc["beta"])),
+            })
+            log(f"[diagnose]   {e.name}: score {sc['score']:.3f}, step {sc['alpha']:.3g} probe(s), "
+                f"predicted gap {sc['predicted_gap']:.3g}")
+    candidates.sort(key=lambda c: -c["score"])
+
+    # 4. add the best effect and recalibrate
+    missing, explanation = None, ""
+    final = {"params": theta1, "card": card1, "feats": feats1, "sims": sims1, "effect": None, "case": case1}
+    tried = []
+    if explained:
+        explanation = (f"Recalibrating the existing parameters ({', '.join(space1.names) or 'none'}) explains the data "
+                       f"within the DEM noise: every region's gap is within its noise gap (overall gap "
+                       f"{gap_before['overall']:.3g}, noise gap {noise_check['noise_gap']:.3g}). No effect is missing.")
+    else:
+        eligible = [c for c in candidates if c["status"] == "ranked" and c["score"] >= min_score]
+        for cand in eligible[:max_tries]:
+            e = fx.get_effect(cand["effect"])
+            res = _recalibrate_with(e, cand, case, existing, theta1, measured, opts, store, jobs, log, counter, out,
+                                    seeds, factory)
+            tried.append(cand["effect"])
+            cand.update(gap_after=round(res["gap"]["overall"], 4), gap_after_kind="recalibrated",
+                        recalibrated=res["summary"], status="recalibrated")
+            stages[f"calibrate_{e.name}"] = res["summary"]
+            if res["gap"]["overall"] <= (1.0 - min_reduction) * gap_before["overall"]:
+                missing = e.name
+                final = res
+                cand["status"] = "accepted"
+                break
+            cand["status"] = "rejected"
+        if missing:
+            c = next(c for c in candidates if c["effect"] == missing)
+            explanation = (f"The calibrated model without new physics misses the data by more than the DEM noise "
+                           f"(gap {gap_before['overall']:.3g} against a noise gap of {noise_check['noise_gap']:.3g}). "
+                           f"The simulated signature of {missing} explains {c['score']:.0%} of that residual beyond what the "
+                           f"existing parameters can do; with it added and recalibrated the gap falls to "
+                           f"{final['gap']['overall']:.3g}.")
+        elif not candidates:
+            explanation = ("The calibrated model misses the data by more than the DEM noise, but the lab has no further "
+                           "effect to add to this card (every registered effect is already on or unavailable).")
+        elif not eligible:
+            best = candidates[0]
+            explanation = (f"The calibrated model misses the data by more than the DEM noise (gap "
+                           f"{gap_before['overall']:.3g}), but no candidate's simulated signature explains at least "
+                           f"{min_score:.0%} of the residual (best: {best['effect']}, {best['score']:.0%}): none of the "
+                           f"lab's effects is the missing physics, so none is named.")
+        else:
+            explanation = (f"The calibrated model misses the data by more than the DEM noise (gap "
+                           f"{gap_before['overall']:.3g}); the candidates {', '.join(tried)} were added and recalibrated "
+                           f"but none reduced the gap by at least {min_reduction:.0%}, so none is named.")
+    log(f"[diagnose] {'missing effect: ' + missing if missing else 'no missing effect named'}")
+    if final.get("effect") is None:
+        gap_after = gap_before
+    else:
+        gap_after = final["gap"]
+
+    result = {
+        "case": case, "options": opts, "out": out, "measured": measured, "seeds": seeds,
+        "existing": [p.to_dict() for p in existing], "dropped": dropped, "theta1": theta1, "card1": card1,
+        "feats_before": feats1, "sigma": sigma, "noise_check": noise_check, "gap_before": gap_before,
+        "sims_before": sims1, "candidates": candidates, "missing_effect": missing, "explanation": explanation,
+        "final": final, "gap_after": gap_after, "stages": stages, "jacobian": J.tolist(),
+        "thresholds": {"min_score": min_score, "min_reduction": min_reduction, "max_tries": max_tries,
+                       "z_noise": rg.Z_NOISE, "noise_floor": rg.NOISE_FLOOR},
+        "counts": counter.totals(), "wall_time_s": round(time.perf_counter() - t0, 1), "store": store,
+        "candidate_effects": [e.to_dict(case.card, measured) for e in candidates_fx],
+    }
+    write_outputs(result)
+    return result
+
+
+def _recalibrate_with(effect, cand, case, existing, theta1, measured, opts, store, jobs, log, counter, out, seeds,
+                      factory=None):
+    """Step 4 for one effect: its free parameters and the existing ones calibrated together."""
+    t0 = time.perf_counter()
+    on = effect.on_values(case.card, measured, alpha=cand["alpha"])
+    for k, v in (opts.get("probe") or {}).items():
+        p = next((p for p in effect.parameters if p.name == k and not p.free), None)
+        if p is not None:
+            on[k] = float(v)
+    free_names = [p.name for p in effect.parameters if p.free]
+    card_on = case.card.with_values(**{k: v for k, v in on.items() if k not in free_names})
+    params = []
+    for p in existing:
+        params.append(dataclasses.replace(p, start=min(p.upper, max(p.lower, float(theta1[p.name])))))
+    for p in effect.parameters:
+        if p.free:
+            params.append(FreeParameter(p.name, p.lower, p.upper, p.scale, p.clip(float(on[p.name]))))
+    d = len(params)
+    budget = int(opts.get("budget_effect") or (6 + 4 * d))
+    case_e = dataclasses.replace(case, card=card_on, parameters=params, store=store)
+    model = counter.add((factory or RecordingModel)(case_e, store, jobs=jobs, log=log))
+    log(f"[diagnose] adding {effect.name}: calibrating {', '.join(p.name for p in params)} together "
+        f"(start {', '.join(f'{p.name}={p.start:.4g}' for p in params)}), budget {budget} points")
+    cal = calibrate(case_e, os.path.join(out, f"3-calibrate-with-{effect.name}"), store=store, jobs=jobs,
+                    budget=budget, log=log, model=model)
+    theta = {k: v["calibrated"] for k, v in cal["parameters"].items()}
+    feats, sigma, sims = evaluate_at(model, case_e, theta, seeds)
+    g = rg.gap(feats)
+    added = {p.name: (theta[p.name] if p.free else float(card_on[p.name])) for p in effect.parameters}
+    added.update({k: v for k, v in effect.switch.items()})
+    summary = {"effect": effect.name, "parameters": cal["parameters"], "objective": cal["objective"],
+               "points": cal["evaluations"]["points"], "budget": budget, "stop_reason": cal["evaluations"]["stop_reason"],
+               "gap": g, "added_parameters": added, "wall_time_s": round(time.perf_counter() - t0, 1),
+               "fixed_effect_parameters": {p.name: float(card_on[p.name]) for p in effect.parameters if not p.free}}
+    log(f"[diagnose] with {effect.name}: gap {g['overall']:.4g}; {', '.join(f'{k}={v:.4g}' for k, v in theta.items())}")
+    return {"params": theta, "card": case_e.start_card.with_values(**theta), "feats": feats, "sims": sims,
+            "sigma": sigma, "effect": effect.name, "case": case_e, "gap": g, "summary": summary, "added": added}
+
+
+def copy_result(result):  # pragma: no cover - convenience for interactive use
+    return copy.copy(result)
