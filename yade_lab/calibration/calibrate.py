@@ -134,6 +134,7 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
         "features_before": [f.to_dict() for f in ev_before.features],
         "features_after": [f.to_dict() for f in ev_after.features],
         "evaluations": {"budget": budget, "points": len(res.history), "best_index": res.best,
+                        "best_observed_index": res.best_observed,
                         "stop_reason": res.stop_reason, "noise_points": len(case.seeds), **counts},
         "material_out": card_path,
         "plots": plots,
@@ -164,10 +165,12 @@ def _fit_scatter(res, u_best):
 def _write_points(path, res, space):
     with open(path, "w", newline="") as fh:
         wr = csv.writer(fh)
-        wr.writerow(["index", "batch"] + space.names + ["objective"])
+        wr.writerow(["index", "batch"] + space.names + ["objective", "smoothed_objective"])
         for h in res.history:
             vals = space.from_unit(h["u"])
-            wr.writerow([h["index"], h["batch"]] + [vals[n] for n in space.names] + [f"{h['objective']:.6g}"])
+            sm = h.get("smoothed")
+            wr.writerow([h["index"], h["batch"]] + [vals[n] for n in space.names] + [f"{h['objective']:.6g}",
+                                                                                     "" if sm is None else f"{sm:.6g}"])
 
 
 def _clean(obj_):

@@ -21,9 +21,14 @@ response-surface methodology of DEM calibration, built on scipy and numpy:
    grows Delta (x2, at most 0.5, when > 0.75 and the step reached the border) or shrinks it (/2,
    when < 0.25).
 4. **Stop** when the budget of points is spent, the best objective is at or below ``tolerance``,
-   or Delta fell below ``min_delta`` without improvement.
+   or Delta sits at its floor ``min_delta`` (0.04: below it DEM noise swamps the differences) for
+   three batches without improvement.
 
-The result is the best evaluated point. ``Surrogate.jacobian`` gives d r_k / d u at any point,
+The kernel width never falls below ``min_bandwidth`` (0.15 of the unit box), so the surfaces
+always average several points' noise. The result is the evaluated point with the lowest
+*smoothed* objective (the final fitted surfaces evaluated there) among the points within two
+kernel widths of the best observation: picking the lowest observation alone favours a lucky
+noise draw. ``Surrogate.jacobian`` gives d r_k / d u at any point,
 from which calibrate.py derives the parameter uncertainty (Gauss-Newton curvature of the fitted
 surface scaled by the seed-to-seed noise of the residuals).
 
@@ -143,6 +148,7 @@ def fit_surrogate(U, R, weights, center, bandwidth, ridge=1e-6) -> Surrogate:
 class Result:
     history: list = field(default_factory=list)   # dicts: index, batch, u, residuals, objective
     best: int = 0
+    best_observed: int = 0
     surrogate: Surrogate | None = None
     deltas: list = field(default_factory=list)
     stop_reason: str = ""
@@ -153,8 +159,8 @@ class Result:
 
 
 def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initial_points: int | None = None,
-             tolerance: float = 0.0, seed: int = 1, delta0: float = 0.25, min_delta: float = 0.01,
-             log=print) -> Result:
+             tolerance: float = 0.0, seed: int = 1, delta0: float = 0.25, min_delta: float = 0.04,
+             min_bandwidth: float = 0.15, log=print) -> Result:
     """Minimise J over the unit box (see the module docstring); ``evaluate(list of u) -> list of
     (residuals array, weights array)``."""
     d = space.dim
@@ -196,12 +202,13 @@ def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initi
         if len(res.history) >= budget:
             res.stop_reason = f"budget of {budget} points spent"
             break
-        if delta < min_delta and stalls >= 2:
-            res.stop_reason = f"trust region below {min_delta:g} without improvement (converged within noise)"
+        if delta <= min_delta and stalls >= 3:
+            res.stop_reason = (f"trust radius at its floor {min_delta:g} and {stalls} batches without improvement "
+                               "(converged within the noise)")
             break
         batch_no += 1
         center = best["u"]
-        sur = _fit(res, weights, center, delta)
+        sur = _fit(res, weights, center, delta, min_bandwidth)
         lo, hi = np.maximum(0.0, center - delta), np.minimum(1.0, center + delta)
         u_star = _minimise(sur, center, lo, hi, rng)
         u_star = space.round(u_star)
@@ -216,12 +223,12 @@ def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initi
             if _fresh(cand, res, pts):
                 pts.append(cand)
         if not pts:
-            delta *= 0.5
             stalls += 1
-            res.deltas.append(delta)
-            if delta < min_delta / 4:
+            if delta <= min_delta:
                 res.stop_reason = "no new point to evaluate near the optimum"
                 break
+            delta = max(min_delta, delta / 2)
+            res.deltas.append(delta)
             continue
         predicted_c, predicted_s = sur.f2(center), sur.f2(u_star)
         old = best["objective"]
@@ -235,21 +242,30 @@ def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initi
         if rho > 0.75 and on_border:
             delta = min(0.5, 2 * delta)
         elif rho < 0.25:
-            delta = max(delta / 2, min_delta / 2)
+            delta = max(delta / 2, min_delta)
         stalls = 0 if new < old else stalls + 1
         res.deltas.append(delta)
         log(f"[calibrate] batch {batch_no}: {len(pts)} point(s), J = "
             f"{', '.join(f'{h:.4g}' for h in (x['objective'] for x in res.history[-len(pts):]))}; best J = {new:.4g} "
             f"at {_fmt(space.from_unit(res.history[res.best]['u']))}; trust radius {delta:.3g}; "
             f"{len(res.history)}/{budget} points")
-    res.surrogate = _fit(res, weights, res.history[res.best]["u"], max(delta, 0.05))
+    res.best_observed = res.best
+    res.surrogate = _fit(res, weights, res.history[res.best]["u"], delta, min_bandwidth)
+    # the answer: the evaluated point whose *smoothed* objective (the fitted surfaces) is lowest, among
+    # the points the local fit covers; the lowest observation alone would favour a lucky noise draw
+    U = np.array([h["u"] for h in res.history])
+    near = np.sum((U - res.history[res.best]["u"]) ** 2, axis=1) <= (2.0 * res.surrogate.bandwidth) ** 2
+    smooth = [res.surrogate.objective(u) if ok else np.inf for u, ok in zip(U, near)]
+    res.best = int(np.argmin(smooth))
+    for h, v in zip(res.history, smooth):
+        h["smoothed"] = float(v) if np.isfinite(v) else None
     return res
 
 
-def _fit(res, weights, center, delta):
+def _fit(res, weights, center, delta, min_bandwidth=0.1):
     U = np.array([h["u"] for h in res.history])
     R = np.array([h["residuals"] for h in res.history])
-    return fit_surrogate(U, R, weights, center, bandwidth=max(2 * delta, 0.05))
+    return fit_surrogate(U, R, weights, center, bandwidth=max(2 * delta, min_bandwidth))
 
 
 def _minimise(sur, center, lo, hi, rng):
