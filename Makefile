@@ -72,3 +72,12 @@ regression:
 regression-update:
 	@test -n "$(REASON)" || (echo 'make regression-update: give REASON="why the baselines change"' >&2; exit 2)
 	YADE_LAB_MAKE_COMMAND='make regression-update$(if $(FULL), FULL=$(FULL),) REASON=...' $(PY) scripts/regression.py --update --reason "$(REASON)" $(REGFLAGS)
+
+# discrepancy workflow (docs/diagnosis.md): CASE=<case.yaml> OUT=<dir>
+.PHONY: diagnose discrepancy-demo
+diagnose:
+	@test -n "$(CASE)" || (echo "make diagnose: give CASE=<case.yaml> OUT=<dir>" >&2; exit 2)
+	$(LAB) diagnose $(CASE) --out $(if $(filter results/,$(OUT)),results/diagnosis/$(basename $(notdir $(CASE))),$(OUT)) $(JOBSFLAG)
+
+discrepancy-demo:
+	$(PY) -m yade_lab.diagnosis.demo --out $(if $(filter results/,$(OUT)),results/discrepancy-demo,$(OUT)) $(if $(filter 1 yes true,$(REGENERATE)),--regenerate,)

@@ -76,6 +76,10 @@ class Effect:
     off_switch: dict = field(default_factory=dict)
     expected_signature: str = ""
     required_keys: tuple = ()
+    experiments: tuple = ()                      # experiments whose engine implements it (empty: all)
+
+    def supports(self, experiment: str) -> bool:
+        return not self.experiments or experiment in self.experiments
 
     @property
     def available(self) -> bool:
@@ -122,6 +126,7 @@ class Effect:
 
     def to_dict(self, card=None, measured=None) -> dict:
         return {"name": self.name, "title": self.title, "physics": self.physics,
+                "experiments": list(self.experiments) or "all",
                 "parameters": [p.to_dict(card, measured) for p in self.parameters],
                 "switch": self.switch, "expected_signature": self.expected_signature, "available": self.available}
 
@@ -193,6 +198,7 @@ EFFECTS = {
         switch={"particle_shape": "clump"},
         off_switch={"particle_shape": "sphere"},
         required_keys=("particle_shape", "clump_aspect_ratio"),
+        experiments=("clay-triaxial",),   # the triaxial engine builds clumps; the direct shear engine not yet
         expected_signature="Like rolling resistance it raises the friction angle (peak and large-strain "
                            "strength in proportion to the confining stress) and the dilatancy, through "
                            "interlocking rather than a contact moment; it also changes the packing (porosity, "
@@ -215,6 +221,6 @@ def effect_parameter_names() -> set:
     return {p.name for e in EFFECTS.values() for p in e.parameters}
 
 
-def off_effects(card) -> list:
-    """Available effects that are off in ``card``: the candidates."""
-    return [e for e in available_effects() if not e.is_on(card)]
+def off_effects(card, experiment: str | None = None) -> list:
+    """Available effects that are off in ``card`` (and that ``experiment``'s engine implements): the candidates."""
+    return [e for e in available_effects() if not e.is_on(card) and (experiment is None or e.supports(experiment))]

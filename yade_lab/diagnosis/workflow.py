@@ -320,7 +320,8 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
     existing, dropped = existing_parameters(case, opts)
     if dropped:
         log(f"[diagnose] not calibrated as existing parameters (their effect is off in the card): {', '.join(dropped)}")
-    candidates_fx = [e for e in fx.off_effects(case.card) if e.name in (opts.get("effects") or fx.EFFECTS)]
+    candidates_fx = [e for e in fx.off_effects(case.card) if e.name in (opts.get("effects") or fx.EFFECTS)
+                     and all(e.supports(b.experiment) for b in case.blocks)]
     log(f"[diagnose] case {case.path}: {len(measured)} condition(s) of {case.experiment}; existing parameters "
         f"{', '.join(p.name for p in existing) or '(none)'}; candidate effects {', '.join(e.name for e in candidates_fx)}")
     stages = {}
