@@ -47,6 +47,22 @@ def analytic_curve(values, confining, seed=1, n=40, strain_max=0.08, noise=0.01)
                  {"axial_strain": eps, "q_kpa": q, "volumetric_strain": ev, "p_kpa": confining + q / 3.0})
 
 
+def analytic_shear(values, normal, seed=1, n=30, strain_max=0.05, noise=0.01):
+    """Direct shear tau(shear strain) of a card's values at a normal stress (kPa)."""
+    mu, rr = values["friction"], values.get("rolling_resistance", 0.0)
+    bond = values.get("bond_strength", 0.0) / 1e3
+    m_max = 0.7 + 2.0 * rr
+    tan_phi = m_max * (1.0 - math.exp(-mu / 0.25))
+    tau_end = tan_phi * normal + 0.4 * bond + 3.0
+    x = np.linspace(0.0, strain_max, n)
+    x0 = 0.01 * (3e5 / values["stiffness"]) ** 0.5
+    rng = np.random.default_rng(int(seed) * 104729 + int(normal))
+    tau = tau_end * (1.0 - np.exp(-x / x0)) * (1.0 + noise * rng.standard_normal())
+    dn = (2.0 + 10 * rr) * x - 0.5 * (1 - np.exp(-x / 0.005))
+    return Curve("direct_shear", {"normal_stress_kpa": normal},
+                 {"shear_strain": x, "shear_stress_kpa": tau, "normal_displacement_mm": dn})
+
+
 class AnalyticModel:
     """Stand-in for RecordingModel: the case's card + a parameter point -> analytic curves."""
 
@@ -63,8 +79,12 @@ class AnalyticModel:
         out = []
         for p, s in zip(points, seeds):
             vals = self.base.with_values(**p).to_dict()
-            curves = [analytic_curve(vals, float(m.metadata["confining_stress_kpa"]), seed=s or self.case.seed)
-                      for m in self.case.measured]
+            if self.case.experiment == "rockfill-shear":
+                curves = [analytic_shear(vals, float(m.metadata["normal_stress_kpa"]), seed=s or self.case.seed)
+                          for m in self.case.measured]
+            else:
+                curves = [analytic_curve(vals, float(m.metadata["confining_stress_kpa"]), seed=s or self.case.seed)
+                          for m in self.case.measured]
             self.points += 1
             self.record.append((dict(p), s, curves))
             out.append(curves)
@@ -311,6 +331,34 @@ def test_workflow_unexplained_is_null(tmp_path):
     assert doc["missing_effect"] is None
     assert doc["gap_after"] == doc["gap_before"]
     assert "none" in doc["explanation"].lower() or "no candidate" in doc["explanation"].lower()
+
+
+def test_workflow_sparse_end_strengths_name_rolling_resistance(tmp_path):
+    """Table 4 style: one strength at 5 % per normal stress, beyond what friction <= 1 can give."""
+    rock = load_card(os.path.join(ROOT, "materials", "rockfill-seed000-table3.yaml"))
+    truth = rock.with_values(friction=1.0, rolling_resistance=0.25).to_dict()
+    files = []
+    for sn in (50.0, 75.0, 100.0):
+        c = analytic_shear(truth, sn, seed=11)
+        p = tmp_path / f"s{int(sn)}.csv"
+        write_curve(p, Curve("direct_shear", {"normal_stress_kpa": sn},
+                             {"shear_strain": c.columns["shear_strain"][-1:],
+                              "shear_stress_kpa": c.columns["shear_stress_kpa"][-1:]}))
+        files.append(p.name)
+    from yade_lab.cards import dump_card
+    dump_card(rock.with_values(friction=0.5, rolling_resistance=0.0), tmp_path / "start.yaml")
+    raw = {"experiment": "rockfill-shear", "material": "start.yaml", "measured": files, "quick": True, "seed": 1,
+           "parameters": {"stiffness": {"bounds": [5e4, 1e6], "scale": "log"}, "friction": [0.05, 1.0]},
+           "diagnosis": {"budget_existing": 12, "budget_effect": 14}}
+    (tmp_path / "case.yaml").write_text(yaml.safe_dump(raw))
+    res = diagnose(str(tmp_path / "case.yaml"), str(tmp_path / "out"), log=lambda *_: None, model_factory=AnalyticModel)
+    doc = res["json"]
+    assert {r["region"] for r in doc["disagreement"]} == {"large_strain", "stress_dependence"}
+    assert doc["calibrated_existing"]["friction"] > 0.9          # friction runs to its bound ...
+    assert doc["missing_effect"] == "rolling_resistance", doc["candidates"]   # ... and is not enough
+    assert "particle_shape" not in [c["effect"] for c in doc["candidates"]]  # no clumps in direct shear
+    assert doc["gap_after"] <= 0.3 * doc["gap_before"]
+    assert doc["added_parameters"]["rolling_resistance"] == pytest.approx(0.25, abs=0.05)
 
 
 def test_cli_has_diagnose():

@@ -1,0 +1,25 @@
+# The real case of issue 8: the rockfill end strengths of seed 000 (Adajar et al. 2020) Table 4 --
+# 61, 70.2 and 87.6 kPa at 5 % shear strain under 50, 75 and 100 kPa (measured, Alfaro et al. 2009),
+# one point per normal stress -- against a card of plain spheres without rolling resistance. The paper
+# calibrated stiffness and friction first and found that "despite increasing the friction coefficient
+# to 1, the model still cannot simulate the actual end shear strength", then added rolling resistance.
+# The workflow must reach that conclusion on its own from these three numbers and the card.
+# Run: make diagnose CASE=cases/diagnose-rockfill-table4.yaml OUT=results/diagnosis/rockfill-table4
+experiment: rockfill-shear
+material: diagnose-rockfill-table4/start-card.yaml
+measured:
+  - diagnose-rockfill-table4/measured/shear-50kpa.csv
+  - diagnose-rockfill-table4/measured/shear-75kpa.csv
+  - diagnose-rockfill-table4/measured/shear-100kpa.csv
+quick: true
+# a small box (0.35 x the paper's 600 mm, ~360 spheres of 25 mm) so the diagnosis fits in 30 minutes
+sets: {box_scale: 0.35, n_particles: 360, records: 30}
+seed: 1
+seeds: [2, 3]
+parameters:
+  stiffness: {bounds: [5.0e4, 1.0e6], scale: log}
+  friction: [0.05, 1.0]     # the paper's limit: mu = 1
+weights: {points: 1.0, mc_phi: 0.0, mc_c: 0.0}
+diagnosis:
+  budget_existing: 12
+  budget_effect: 12
