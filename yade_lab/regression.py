@@ -507,8 +507,8 @@ def engine_rows(res: dict, baseline: dict | None) -> list:
                + (f", failed: {', '.join(sorted(failed))}" if failed else "")) if res.get("ran") else \
             f"crash: {res.get('error', 'no script ran')}"
         base_txt = "all pass" if not known else f"all but {', '.join(sorted(known))}"
-    return [{"quantity": f"engine: {name}", "baseline": base_txt, "now": now,
-             "tolerance": f"{res['wall_time_s']:.0f} s", "delta": None, "verdict": PASS if ok else "FAIL"}]
+    return [{"quantity": f"engine: {name}", "baseline": base_txt, "now": f"{now} ({res['wall_time_s']:.0f} s)",
+             "tolerance": "no new failure", "delta": None, "verdict": PASS if ok else "FAIL"}]
 
 
 # ----------------------------------------------------------------------------------------------
