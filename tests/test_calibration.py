@@ -387,3 +387,26 @@ def test_cli_reports_bad_case(tmp_path, capsys):
     assert main(["calibrate", str(tmp_path / "case.yaml"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "material" in err and "does not exist" in err
+
+
+def test_replicates_average_the_packings(tmp_path):
+    for s in (50, 75):
+        write_curve(tmp_path / f"s{s}.csv", direct_shear(normal_kpa=s, phi_deg=35.0, noise=0.005, seed=9,
+                                                          max_strain=0.05, n=60))
+    card = yaml.safe_load(open(os.path.join(ROOT, "materials", "clay-seed000-table1.yaml")))
+    card.update(friction=0.3, rolling_resistance=0.2)
+    (tmp_path / "card.yaml").write_text(yaml.safe_dump(card))
+    raw = {"experiment": "rockfill-shear", "material": "card.yaml", "measured": ["s50.csv", "s75.csv"],
+           "parameters": {"friction": [0.05, 1.5]}, "budget": 6, "seeds": [2], "replicates": 2,
+           "sets": {"shear_strain_max": 0.05}}
+    (tmp_path / "case.yaml").write_text(yaml.safe_dump(raw))
+    case = load_case(tmp_path / "case.yaml")
+    assert case.replicates == 2
+    model = ToyModel(case)
+    s = calibrate(case, str(tmp_path / "out"), model=model, log=lambda *_: None)
+    assert model.n == 6 * 2 + 1   # every optimiser point at two packings, one noise seed
+    assert "replicates" in s["noise"]["residual_std_source"]
+    (tmp_path / "bad.yaml").write_text(yaml.safe_dump(dict(raw, seeds=[1001])))
+    with pytest.raises(LabInputError) as e:
+        load_case(tmp_path / "bad.yaml")
+    assert e.value.key == "seeds"

@@ -45,9 +45,18 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
         evs = [obj.evaluate(measured, s, case.weights, model.blocks) for s in sims]
         return sims, evs
 
+    reps = replicate_seeds(case)
+
     def evaluate(us):
         points = [space.from_unit(u) for u in us]
-        sims, evs = evaluate_points(points)
+        if len(reps) == 1:
+            sims, evs = evaluate_points(points)
+        else:  # every point at each replicate packing seed, features averaged over them
+            allp = [p for p in points for _ in reps]
+            sims_all, evs_all = evaluate_points(allp, [r for _ in points for r in reps])
+            k = len(reps)
+            sims = [sims_all[i * k] for i in range(len(points))]
+            evs = [average_evaluations(evs_all[i * k:(i + 1) * k]) for i in range(len(points))]
         for u, s, e in zip(us, sims, evs):
             cache[tuple(np.round(u, 12))] = (s, e)
         return [(e.residuals, e.weights) for e in evs]
@@ -77,8 +86,10 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
                  objective_min=float(Js.min()), objective_max=float(Js.max()))
     R = np.array([e.residuals for e in evs])
     if len(evs) > 1:
-        sigma = R.std(axis=0, ddof=1)
-        noise["residual_std_source"] = f"sample standard deviation over {len(evs)} packing seeds"
+        # the optimiser's residuals average len(reps) packings: their noise is the single-seed one / sqrt(reps)
+        sigma = R.std(axis=0, ddof=1) / math.sqrt(len(reps))
+        noise["residual_std_source"] = (f"sample standard deviation over {len(evs)} packing seeds"
+                                        + (f", divided by sqrt({len(reps)}) replicates" if len(reps) > 1 else ""))
     else:
         sigma = _fit_scatter(res, best["u"])
         noise["residual_std_source"] = "no extra seeds: scatter of the evaluated points about the fitted surfaces"
@@ -150,6 +161,23 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
         f"{counts.get('points_reused', '?')} reused; {summary['wall_time_s']:.0f} s")
     log(f"[calibrate] results: {os.path.abspath(out)} (calibration.json, material-calibrated.yaml, *.png)")
     return summary
+
+
+def replicate_seeds(case) -> list:
+    """Packing seeds each optimiser point runs at: seed, seed + 1000, ... (case key ``replicates``)."""
+    return [case.seed + 1000 * k for k in range(getattr(case, "replicates", 1) or 1)]
+
+
+def average_evaluations(evs: list) -> obj.Evaluation:
+    """Features of several packings of one point, the simulated values averaged (None if any is None)."""
+    import copy
+    feats = []
+    for group in zip(*[e.features for e in evs]):
+        f = copy.copy(group[0])
+        vals = [g.simulated for g in group]
+        f.simulated = None if any(v is None for v in vals) else float(np.mean(vals))
+        feats.append(f)
+    return obj.Evaluation(feats)
 
 
 def _fit_scatter(res, u_best):

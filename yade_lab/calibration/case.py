@@ -19,6 +19,7 @@ A case is a YAML mapping (``../shared/lab-contract.md`` gives the required part)
     tolerance: 0.01                    # stop when the objective falls to this value
     batch: 2                           # points evaluated together (parallel) per iteration
     initial_points: 6                  # size of the Latin-hypercube start design
+    replicates: 1                      # packings per optimiser point (seed, seed+1000, ...), features averaged
     store: store/                      # where evaluated points live (default: <OUT>/points)
     experiments:                       # further experiments on the same material (multi-experiment)
       - {experiment: ..., measured: [...], sets: {...}, quick: true, weight: 1.0}
@@ -43,7 +44,7 @@ from . import defaults
 
 TOP_KEYS = ("experiment", "material", "measured", "quick", "seed", "parameters", "budget", "seeds",
             "weights", "sets", "experiments", "tolerance", "batch", "initial_points", "store", "name",
-            "sensitivity", "notes")
+            "sensitivity", "notes", "replicates")
 BLOCK_KEYS = ("experiment", "measured", "quick", "sets", "weight", "name")
 SENSITIVITY_KEYS = ("parameters", "levels", "trajectories", "features", "method")
 
@@ -115,6 +116,7 @@ class Case:
     initial_points: int | None = None
     store: str | None = None
     sensitivity: dict = field(default_factory=dict)
+    replicates: int = 1
 
     @property
     def experiment(self) -> str:
@@ -274,13 +276,17 @@ def validate_case(raw, path="<case>", require_parameters: bool = True) -> Case:
             raise LabInputError(src, "store", "must be a directory path")
         store = _resolve(base, store)
     init = raw.get("initial_points")
+    replicates = _int(src, "replicates", raw.get("replicates", 1), 1)
+    clash = sorted(set(seeds) & {seed + 1000 * k for k in range(replicates)})
+    if clash:
+        raise LabInputError(src, "seeds", f"noise seeds {clash} coincide with replicate seeds (seed + 1000 k)")
     case = Case(path=src, name=str(raw.get("name", os.path.splitext(os.path.basename(src))[0])), card=card,
                 card_path=card_path, blocks=blocks, parameters=params, fixed=fixed, seed=seed, seeds=seeds,
                 budget=_int(src, "budget", raw.get("budget", defaults.DEFAULT_BUDGET), 1),
                 weights=weights, tolerance=_float(src, "tolerance", raw.get("tolerance", defaults.DEFAULT_TOLERANCE), 0.0),
                 batch=_int(src, "batch", raw.get("batch", 2), 1),
                 initial_points=None if init is None else _int(src, "initial_points", init, 1),
-                store=store, sensitivity=sens)
+                store=store, sensitivity=sens, replicates=replicates)
     return case
 
 

@@ -25,10 +25,10 @@ response-surface methodology of DEM calibration, built on scipy and numpy:
    three batches without improvement.
 
 The kernel width never falls below ``min_bandwidth`` (0.15 of the unit box), so the surfaces
-always average several points' noise. The result is the evaluated point with the lowest
-*smoothed* objective (the final fitted surfaces evaluated there) among the points within two
-kernel widths of the best observation: picking the lowest observation alone favours a lucky
-noise draw. ``Surrogate.jacobian`` gives d r_k / d u at any point,
+always average several points' noise. The result is the evaluated point with the lowest mean
+of its observed and its *smoothed* objective (the final fitted surfaces evaluated there) among the
+points within two kernel widths of the best observation: the lowest observation alone favours a
+lucky noise draw, the surfaces alone a point they happen to flatter. ``Surrogate.jacobian`` gives d r_k / d u at any point,
 from which calibrate.py derives the parameter uncertainty (Gauss-Newton curvature of the fitted
 surface scaled by the seed-to-seed noise of the residuals).
 
@@ -251,12 +251,14 @@ def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initi
             f"{len(res.history)}/{budget} points")
     res.best_observed = res.best
     res.surrogate = _fit(res, weights, res.history[res.best]["u"], delta, min_bandwidth)
-    # the answer: the evaluated point whose *smoothed* objective (the fitted surfaces) is lowest, among
-    # the points the local fit covers; the lowest observation alone would favour a lucky noise draw
+    # the answer: the evaluated point with the lowest mean of its observed and smoothed objective (the
+    # fitted surfaces), among the points the local fit covers; the lowest observation alone would
+    # favour a lucky noise draw, the surfaces alone a point they flatter
     U = np.array([h["u"] for h in res.history])
     near = np.sum((U - res.history[res.best]["u"]) ** 2, axis=1) <= (2.0 * res.surrogate.bandwidth) ** 2
     smooth = [res.surrogate.objective(u) if ok else np.inf for u, ok in zip(U, near)]
-    res.best = int(np.argmin(smooth))
+    score = [0.5 * (h["objective"] + v) for h, v in zip(res.history, smooth)]
+    res.best = int(np.argmin(score))
     for h, v in zip(res.history, smooth):
         h["smoothed"] = float(v) if np.isfinite(v) else None
     return res
