@@ -1,4 +1,4 @@
-# Clay of seed 000 (Adajar et al. 2020): calibrate friction and bond strength to the measured peak
+# Clay of seed 000 (Adajar et al. 2020): calibrate friction, bond strength and particle stiffness to the measured peak
 # (24.0 deg) and critical-state (18.4 deg) friction angles of Table 2 (undrained, OCR 4, 2, 1 from a
 # 400 kPa preconsolidation). The measured CSVs are derived from the reported angles (one peak and one
 # end point per OCR on the lines q = M p'), not digitised curves: only their q/p' ratios carry data,
@@ -15,7 +15,8 @@ seed: 1
 parameters:
   friction: [0.05, 1.0]
   bond_strength: {bounds: [2.0e4, 2.0e6], scale: log}
-budget: 24
+  stiffness: {bounds: [1.0e4, 1.0e6], scale: log}
+budget: 30
 seeds: [2, 3]
 weights: {points: 0.0, phi_peak: 1.0, phi_cs: 1.0}
 tolerance: 0.005            # J = 0.5 %: about 0.1 deg on each angle
