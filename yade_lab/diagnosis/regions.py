@@ -26,8 +26,9 @@ region                    feature                                             re
 ``volumetric``            end volumetric response: volumetric strain          max(max |measured|, floor)
                           (drained triaxial), p' (undrained triaxial),        (floor 1e-3 strain, 0.1 mm);
                           normal displacement (direct shear, dilation +)      p': the measured p'
-``dilatancy``             the largest dilation rate (-d eps_v / d eps_a, or   max(|measured|, 0.05)
-                          d dn / d ds) over the smoothed curve
+``dilatancy``             change of that volumetric quantity over the second  the volumetric reference
+                          half of the test (end mean minus mid-test mean):
+                          the late dilatancy rate times the strain
 ========================  =================================================  ==============================
 
 Per *sparse* condition (fewer than 5 points, e.g. one strength at 5 % shear strain): one feature
@@ -74,7 +75,6 @@ import numpy as np
 
 from ..calibration.objective import _truncate, axes_of, condition_label
 from ..measured import Curve
-from ..post.dilatancy import moving_average
 from ..post.states import end_state, find_peak
 
 MIN_DENSE = 5
@@ -167,20 +167,20 @@ def _volumetric_column(curve: Curve, vcol):
     return (vcol, f"{vcol} at the end", floor)
 
 
-def _dilation_rate(x, v, contraction_positive: bool):
-    """Largest dilation rate of the smoothed volumetric curve: -dv/dx (contraction positive) or dv/dx."""
+def late_change(x, v):
+    """Change of ``v`` over the second half of the strain range: the mean over the last END_FRACTION
+    minus the mean over END_FRACTION of the range centred on its middle (None below MIN_DENSE points)."""
+    x, v = np.asarray(x, float), np.asarray(v, float)
     if len(x) < MIN_DENSE:
         return None
-    w = max(3, (len(x) // 10) | 1)
-    vs = moving_average(np.asarray(v, float), w)
-    dx = np.diff(x)
-    ok = dx > 0
-    if not ok.any():
+    lo, hi = float(x[0]), float(x[-1])
+    mid = 0.5 * (lo + hi)
+    half = 0.5 * END_FRACTION * (hi - lo)
+    sel_mid = (x >= mid - half) & (x <= mid + half)
+    sel_end = x >= hi - END_FRACTION * (hi - lo)
+    if not sel_mid.any() or not sel_end.any():
         return None
-    rate = np.diff(vs)[ok] / dx[ok]
-    if contraction_positive:
-        rate = -rate
-    return float(np.max(rate))
+    return float(np.mean(v[sel_end]) - np.mean(v[sel_mid]))
 
 
 # --- per-condition features ---------------------------------------------------------------------
@@ -244,16 +244,14 @@ def condition_features(measured: Curve, simulated: Curve | None, label: str | No
         feats.append(RegionFeature(label, "volumetric", f"end_{col}", ev_m, ev_s, ref or 1.0,
                                    "kPa" if col == "p_kpa" else ("mm" if col.endswith("_mm") else "-"), note))
         if col != "p_kpa":
-            contraction_positive = col == "volumetric_strain"
-            d_m = _dilation_rate(xm, vm, contraction_positive)
-            d_s = _dilation_rate(xs, sim[col], contraction_positive) if sim and col in sim else None
+            # dilatancy: the volumetric change over the second half of the test (dilation rate x strain),
+            # in the volumetric reference; contraction positive for volumetric strain, dilation for dn
+            d_m = late_change(xm, vm)
+            d_s = late_change(xs, sim[col]) if sim and col in sim and len(xs) else None
             if d_m is not None:
-                scale_x = 1.0
-                if col.endswith("_mm") and xcol == "shear_strain":
-                    scale_x = 1.0  # mm per unit shear strain: reported as is
-                feats.append(RegionFeature(label, "dilatancy", "max_dilation_rate", d_m * scale_x,
-                                           None if d_s is None else d_s * scale_x, max(abs(d_m), 0.05), "-",
-                                           "largest dilation rate of the smoothed volumetric curve"))
+                feats.append(RegionFeature(label, "dilatancy", f"late_change_{col}", d_m, d_s, ref or 1.0,
+                                           "mm" if col.endswith("_mm") else "-",
+                                           f"change of {col} from mid-test to the end (dilatancy rate x strain)"))
     return feats
 
 

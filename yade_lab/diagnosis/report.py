@@ -285,16 +285,20 @@ def build_markdown(result: dict, doc: dict, plots: dict) -> str:
     L.append("Each candidate was switched on at a small probe value in the calibrated model (existing parameters "
              "held, same packing seeds) and its change of every region feature simulated: its *signature*. The score "
              "is the fraction of the remaining disagreement (squared gap) that the best non-negative step along the "
-             "signature removes, the existing parameters free to re-adjust within their bounds (linearised); "
-             f"an effect is added only if it scores at least {result['thresholds']['min_score']:.0%} and, recalibrated, "
-             f"cuts the gap by at least {result['thresholds']['min_reduction']:.0%}.")
+             "signature removes, the existing parameters free to re-adjust within their bounds (linearised: "
+             "`linear score`). Because the existing parameters may have compensated for the missing effect, every "
+             "candidate is then also tried in a short recalibration with its parameters freed (`score` = 1 - "
+             "(gap after / gap before)^2 at the main seed). "
+             f"An effect is added only if it scores at least {result['thresholds']['min_score']:.0%} and, fully "
+             f"recalibrated, cuts the gap by at least {result['thresholds']['min_reduction']:.0%}.")
     L.append("")
     if result["candidates"]:
-        L.append("| rank | effect | score | step (probe units) | estimate | gap after | status |")
-        L.append("| --- | --- | --- | --- | --- | --- | --- |")
+        L.append("| rank | effect | score | linear score | step (probe units) | estimate | gap after | status |")
+        L.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
         for i, cd in enumerate(result["candidates"], 1):
             est = ", ".join(f"{k}={_f(v, '.3g')}" for k, v in (cd.get("estimate") or {}).items())
-            L.append(f"| {i} | `{cd['effect']}` | {_f(cd['score'], '.2f')} | {_f(cd.get('alpha'), '.2g')} | {est or '-'} | "
+            L.append(f"| {i} | `{cd['effect']}` | {_f(cd['score'], '.2f')} | {_f(cd.get('linear_score'), '.2f')} | "
+                     f"{_f(cd.get('alpha'), '.2g')} | {est or '-'} | "
                      f"{_f(cd['gap_after'])} ({cd.get('gap_after_kind', '-')}) | {cd['status']} |")
         L.append("")
         L.append("Signatures per region (RMS change of the normalised features at the probe value):")

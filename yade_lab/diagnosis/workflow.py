@@ -29,6 +29,11 @@ The workflow sees the case's measured CSV files and its starting card, nothing e
    produce. ``alpha`` estimates the effect's size in probe steps (the recalibration's start value),
    ``sqrt(with)`` the gap after adding it (``gap_after`` of a candidate not recalibrated, marked
    ``predicted``).
+   Then each ranked candidate gets a short *screening recalibration* (its free parameters and the
+   existing ones from the calibrated point and the estimate, ``budget_screen`` points at the main
+   seed): ``score = 1 - (gap_screen / gap_calibrated)^2``, the ranking's final score (the linear one
+   is kept as ``linear_score``), since the existing parameters may have compensated for the missing
+   effect at the calibrated point, where the linear signature then misleads.
 4. **Add the best effect** when its score is at least ``MIN_SCORE`` (0.5): recalibrate its free
    parameters together with the existing ones (``calibration.calibrate`` on a case whose card has the
    effect on; starting at the calibrated values and the estimate). It is accepted when the measured
@@ -80,8 +85,8 @@ MIN_REDUCTION = 0.3
 MAX_TRIES = 2
 JACOBIAN_BANDWIDTH = 0.25
 
-OPTION_KEYS = ("budget_existing", "budget_effect", "effects", "min_score", "min_reduction", "max_tries",
-               "rank_within_noise", "probe")
+OPTION_KEYS = ("budget_existing", "budget_effect", "budget_screen", "effects", "min_score", "min_reduction",
+               "max_tries", "rank_within_noise", "probe", "screen", "signature_seeds")
 
 
 # --- the case -------------------------------------------------------------------------------------
@@ -107,7 +112,12 @@ def load_diagnosis_case(path):
     for k in opts:
         if k not in OPTION_KEYS:
             raise LabInputError(path, f"diagnosis.{k}", f"unknown key (known: {', '.join(OPTION_KEYS)})")
-    for k in ("budget_existing", "budget_effect", "max_tries"):
+    if "signature_seeds" in opts and opts["signature_seeds"] not in ("all", "main"):
+        raise LabInputError(path, "diagnosis.signature_seeds", "must be 'all' (the packing seed and the noise seeds) or "
+                                                               "'main' (the packing seed only)")
+    if "screen" in opts and not isinstance(opts["screen"], bool):
+        raise LabInputError(path, "diagnosis.screen", "must be true or false")
+    for k in ("budget_existing", "budget_effect", "budget_screen", "max_tries"):
         if k in opts and (isinstance(opts[k], bool) or not isinstance(opts[k], int) or opts[k] < 1):
             raise LabInputError(path, f"diagnosis.{k}", f"must be an integer >= 1, got {opts[k]!r}")
     for k in ("min_score", "min_reduction"):
@@ -362,13 +372,18 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
     candidates = []
     u1 = space1.to_unit(theta1) if d else np.zeros(0)
     J = local_jacobian(model1.record, space1, case1, u1, w)
+    sig_seeds = seeds if opts.get("signature_seeds", "all") == "all" else [case.seed]
+    screen = bool(opts.get("screen", True))
     if candidates_fx and (not explained or opts.get("rank_within_noise", True)):
+        base_sims = model1.simulate_many([theta1] * len(sig_seeds), list(sig_seeds))
+        r_base = rg.residuals(rg.mean_features([block_features(case1, s) for s in base_sims]))
         for e in candidates_fx:
             probe = _effect_probe(e, case.card, measured, opts)
-            log(f"[diagnose] signature of {e.name}: {', '.join(f'{k}={v}' for k, v in probe.items())} at seeds {seeds}")
+            log(f"[diagnose] signature of {e.name}: {', '.join(f'{k}={v}' for k, v in probe.items())} at seeds "
+                f"{sig_seeds}")
             pt = dict(theta1, **probe)
             try:
-                fe, _, sims_e = evaluate_at(model1, case1, pt, seeds)
+                fe, _, sims_e = evaluate_at(model1, case1, pt, sig_seeds)
             except LabInputError as exc:
                 candidates.append({"effect": e.name, "score": 0.0, "gap_after": None, "status": "failed",
                                    "note": f"the probe card is invalid: {exc}"})
@@ -377,19 +392,39 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
                 candidates.append({"effect": e.name, "score": 0.0, "gap_after": None, "status": "failed",
                                    "note": "a signature simulation failed"})
                 continue
-            s_vec = rg.residuals(fe) - r1
+            s_vec = rg.residuals(fe) - r_base
             sc = score_candidate(r1, s_vec, J, u1, w)
             on = e.on_values(case.card, measured, alpha=sc["alpha"])
             candidates.append({
                 "effect": e.name, "score": round(sc["score"], 4), "gap_after": round(sc["predicted_gap"], 4),
-                "gap_after_kind": "predicted", "status": "ranked", "alpha": round(sc["alpha"], 4),
-                "probe": probe, "estimate": {k: v for k, v in on.items() if k in {p.name for p in e.parameters}},
+                "gap_after_kind": "predicted", "status": "ranked", "linear_score": round(sc["score"], 4),
+                "alpha": round(sc["alpha"], 4), "probe": probe,
+                "estimate": {k: v for k, v in on.items() if k in {p.name for p in e.parameters}},
                 "signature": {f.key: float(x) for f, x in zip(feats1, s_vec)},
                 "signature_regions": rg.gap_of(s_vec, [f.region for f in feats1])["regions"],
                 "existing_step": dict(zip(space1.names, sc["beta"])),
             })
-            log(f"[diagnose]   {e.name}: score {sc['score']:.3f}, step {sc['alpha']:.3g} probe(s), "
+            log(f"[diagnose]   {e.name}: linear score {sc['score']:.3f}, step {sc['alpha']:.3g} probe(s), "
                 f"predicted gap {sc['predicted_gap']:.3g}")
+        if screen and not explained:
+            # the signature is linear around the calibrated point, where the existing parameters may have
+            # compensated for the missing effect: score each candidate by a short recalibration too
+            g_main = rg.gap(block_features(case1, sims1[0]))["overall"]
+            for cand in candidates:
+                if cand["status"] != "ranked":
+                    continue
+                e = fx.get_effect(cand["effect"])
+                res = _recalibrate_with(e, cand, case, existing, theta1, measured, opts, store, jobs, log, counter,
+                                        out, [case.seed], factory, budget=_screen_budget(e, existing, opts),
+                                        stage="2-screen")
+                g = res["gap"]["overall"]
+                cand["screen"] = {"gap": round(g, 4), "gap_calibrated_main_seed": round(g_main, 4),
+                                  "points": res["summary"]["points"], "parameters": res["params"]}
+                cand["score"] = round(max(0.0, 1.0 - (g / g_main) ** 2) if g_main > 0 else 0.0, 4)
+                cand["gap_after"] = round(g, 4)
+                cand["gap_after_kind"] = "screened"
+                log(f"[diagnose]   {e.name}: screening recalibration gap {g:.3g} (calibrated {g_main:.3g}): "
+                    f"score {cand['score']:.3f}")
     candidates.sort(key=lambda c: -c["score"])
 
     # 4. add the best effect and recalibrate
@@ -457,9 +492,17 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
     return result
 
 
+def _screen_budget(effect, existing, opts) -> int:
+    """Points of a screening recalibration: the optimiser's start design (2 d + 1) and one batch of 2, so
+    that the full recalibration, from the same start, proposes the same points first (reused)."""
+    d = len(existing) + sum(1 for p in effect.parameters if p.free)
+    return int(opts.get("budget_screen") or max(2 * d + 1, 4) + 2)
+
+
 def _recalibrate_with(effect, cand, case, existing, theta1, measured, opts, store, jobs, log, counter, out, seeds,
-                      factory=None):
-    """Step 4 for one effect: its free parameters and the existing ones calibrated together."""
+                      factory=None, budget=None, stage="3-calibrate-with"):
+    """Step 4 for one effect: its free parameters and the existing ones calibrated together (also the
+    short screening recalibration of step 3, with ``budget`` and ``stage`` '2-screen')."""
     t0 = time.perf_counter()
     on = effect.on_values(case.card, measured, alpha=cand["alpha"])
     for k, v in (opts.get("probe") or {}).items():
@@ -475,12 +518,15 @@ def _recalibrate_with(effect, cand, case, existing, theta1, measured, opts, stor
         if p.free:
             params.append(FreeParameter(p.name, p.lower, p.upper, p.scale, p.clip(float(on[p.name]))))
     d = len(params)
-    budget = int(opts.get("budget_effect") or (6 + 4 * d))
-    case_e = dataclasses.replace(case, card=card_on, parameters=params, store=store)
+    budget = int(budget or opts.get("budget_effect") or (6 + 4 * d))
+    # the screening and the full recalibration share the start design: same initial_points
+    case_e = dataclasses.replace(case, card=card_on, parameters=params, store=store,
+                                 seeds=[s for s in seeds if s != case.seed],
+                                 initial_points=case.initial_points or max(2 * d + 1, 4))
     model = counter.add((factory or RecordingModel)(case_e, store, jobs=jobs, log=log))
     log(f"[diagnose] adding {effect.name}: calibrating {', '.join(p.name for p in params)} together "
         f"(start {', '.join(f'{p.name}={p.start:.4g}' for p in params)}), budget {budget} points")
-    cal = calibrate(case_e, os.path.join(out, f"3-calibrate-with-{effect.name}"), store=store, jobs=jobs,
+    cal = calibrate(case_e, os.path.join(out, f"{stage}-{effect.name}"), store=store, jobs=jobs,
                     budget=budget, log=log, model=model)
     theta = {k: v["calibrated"] for k, v in cal["parameters"].items()}
     feats, sigma, sims = evaluate_at(model, case_e, theta, seeds)
