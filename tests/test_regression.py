@@ -169,6 +169,44 @@ def test_registered_subject_and_crash_is_a_failure(tmp_path):
         reg._REGISTERED.pop("fake-bad", None)
 
 
+def test_main_exits_nonzero_on_drift_and_prints_table(tmp_path, capsys):
+    root = tmp_path / "baselines" / "quick"
+    root.mkdir(parents=True)
+    (root / "fake-drift.json").write_text(json.dumps({"quantities": {
+        "answer": {"baseline": 2.0, "tolerance": 0.1}, "same": {"baseline": 5.0, "tolerance": 0.1}}}))
+    reg.register_subject(reg.FunctionSubject("fake-drift", lambda *a: {"answer": 1.0, "same": 5.05}))
+    try:
+        rc = reg.main(["--only", "fake-drift", "--engine", "none", "--baselines", str(tmp_path / "baselines"),
+                       "--out", str(tmp_path / "out")])
+    finally:
+        reg._REGISTERED.pop("fake-drift", None)
+    out = capsys.readouterr().out
+    assert rc == 1
+    line = [ln for ln in out.splitlines() if "fake-drift: answer" in ln][0]
+    assert "DRIFT" in line and "2" in line and "1" in line
+    assert [ln for ln in out.splitlines() if "fake-drift: same" in ln][0].rstrip().endswith("ok")
+    rep = json.load(open(tmp_path / "out" / "regression.json"))
+    assert rep["ok"] is False and rep["n_failing"] == 1
+
+
+def test_failed_run_of_an_experiment_is_a_crash(tmp_path, monkeypatch):
+    import yade_lab.lab as lab
+    monkeypatch.setattr(lab, "build_specs", lambda *a, **k: [object()])
+    monkeypatch.setattr(lab, "run_series", lambda *a, **k: {"failed": [{"label": "r1", "cause": "servo diverged"}],
+                                                              "runs": []})
+    sub = reg.ExperimentSubject("clay-triaxial")
+    with pytest.raises(reg.SubjectError, match="servo diverged"):
+        sub.measure("quick", 1, str(tmp_path / "w"), log=lambda *a: None)
+
+
+def test_only_engine_selects_no_subject():
+    assert reg.select_subjects([]) == []
+    assert [s.name for s in reg.select_subjects(["clay-triaxial"])] == ["clay-triaxial"]
+    assert len(reg.select_subjects(None)) >= 1
+    with pytest.raises(SystemExit):
+        reg.select_subjects(["no-such-experiment"])
+
+
 def test_update_requires_a_reason():
     assert reg.main(["--update"]) == 2
     r = subprocess.run(["make", "-s", "regression-update"], cwd=ROOT, capture_output=True, text=True)

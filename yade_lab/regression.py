@@ -553,8 +553,9 @@ def _meta(reason, command):
 
 
 def select_subjects(only=None) -> list:
+    """Subjects named in ``only`` (None: all; 'engine' is not a subject here)."""
     subs = all_subjects()
-    if only:
+    if only is not None:
         unknown = set(only) - {s.name for s in subs} - {"engine"}
         if unknown:
             raise SystemExit(f"regression: unknown subject(s) {', '.join(sorted(unknown))} "
@@ -579,7 +580,7 @@ def run_check(tier: str, out: str, only=None, engine: str | None = None, baselin
         subjects["engine"] = {"kind": "engine", "result": res, "verdict": er[0]["verdict"],
                               "wall_time_s": res["wall_time_s"]}
         log(f"[regression] engine: {er[0]['now']} ({res['wall_time_s']:.1f} s) -> {er[0]['verdict']}")
-    for sub in select_subjects([o for o in (only or []) if o != "engine"] or None):
+    for sub in select_subjects(None if not only else [o for o in only if o != "engine"]):
         base = load_baseline(tier, sub.name, baseline_root)
         st = time.perf_counter()
         if base is None:
@@ -641,7 +642,7 @@ def run_update(tier: str, out: str, reason: str, only=None, n_seeds: int | None 
                                              "are tolerated; any other failure fails the regression"})
             done["engine"] = path
         log(f"[regression-update] engine: {done['engine']}")
-    for sub in select_subjects([o for o in (only or []) if o != "engine"] or None):
+    for sub in select_subjects(None if not only else [o for o in only if o != "engine"]):
         seeds = sub.seeds(tier, n_seeds)
         per_seed = []
         st = time.perf_counter()
