@@ -27,7 +27,7 @@ DATA = os.path.join(REPO_ROOT, "cases", "demo-hidden-bonds")
 CLAY = os.path.join(REPO_ROOT, "materials", "clay-seed000-table1.yaml")
 
 #: the specimen of data and model: a small walled specimen, short drained shear (docs/diagnosis.md)
-SETS = {"n_particles": 300, "axial_strain_max": 0.08, "records": 40}
+SETS = {"n_particles": 300, "axial_strain_max": 0.08, "records": 40, "timestep_safety": 0.2}
 #: the paper's series: preconsolidated to 400 kPa, sheared drained at 100, 200, 400 kPa (OCR 4, 2, 1)
 CONDITIONS = [{"drainage": "drained", "confining_kpa": c, "preconsolidation_kpa": 400.0} for c in (100.0, 200.0, 400.0)]
 #: the hidden truth: the paper's clay bonds (Table 1)
