@@ -410,3 +410,19 @@ def test_replicates_average_the_packings(tmp_path):
     with pytest.raises(LabInputError) as e:
         load_case(tmp_path / "bad.yaml")
     assert e.value.key == "seeds"
+
+
+def test_failed_points_stay_out_of_the_surfaces():
+    space, ev, _ = _toy((0.3, 2e4))
+
+    def evaluate(us):
+        out = []
+        for u, (r, w) in zip(us, ev(us)):
+            bad = space.from_unit(u)["a"] > 0.6   # the simulation "fails" there: residual 1 everywhere
+            out.append((np.ones_like(r) if bad else r, w, bad))
+        return out
+    res = optimize(evaluate, space, space.to_unit({"a": 0.9, "b": 1e3}), budget=20, seed=5, log=lambda *_: None)
+    assert any(h["failed"] for h in res.history)
+    best = space.from_unit(res.best_point["u"])
+    assert not res.best_point["failed"]
+    assert best["a"] == pytest.approx(0.3, abs=0.02)

@@ -59,7 +59,7 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
             evs = [average_evaluations(evs_all[i * k:(i + 1) * k]) for i in range(len(points))]
         for u, s, e in zip(us, sims, evs):
             cache[tuple(np.round(u, 12))] = (s, e)
-        return [(e.residuals, e.weights) for e in evs]
+        return [(e.residuals, e.weights, any(c is None for c in sim)) for e, sim in zip(evs, sims)]
 
     budget = budget or case.budget
     log(f"[calibrate] case {case.path}: {len(measured)} condition(s), free {', '.join(space.names)}"

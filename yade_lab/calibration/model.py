@@ -96,8 +96,13 @@ class LabModel:
         n_runs = sum(len(s) for s in all_specs)
         if todo:
             t0 = time.perf_counter()
-            run_batch(todo, self.store, jobs=self.jobs, cache_dir=self.cache_dir, log=self._batch_log)
+            recs = run_batch(todo, self.store, jobs=self.jobs, cache_dir=self.cache_dir, log=self._batch_log)
             self.sim_wall_time_s += time.perf_counter() - t0
+            bad = [r for r in recs if r.get("status") != "completed"]
+            self.runs_failed += len(bad)
+            if bad:
+                self.log(f"  [model] {len(bad)} of {len(recs)} run(s) failed (first: {bad[0].get('label')}: "
+                         f"{bad[0].get('cause')}); their features count as residual 1")
         self.runs_simulated += len(todo)
         self.runs_reused += n_runs - len(todo)
         self.points_simulated += sum(new_point)
@@ -108,8 +113,6 @@ class LabModel:
             for s in specs:
                 res = self.stored(s)
                 if res is None or res.status != "completed":
-                    if res is not None and s.run_id in seen:
-                        self.runs_failed += 1
                     curves.append(None)
                     continue
                 curves.append(get_experiment(s.experiment).to_curve(res))

@@ -32,7 +32,10 @@ lucky noise draw, the surfaces alone a point they happen to flatter. ``Surrogate
 from which calibrate.py derives the parameter uncertainty (Gauss-Newton curvature of the fitted
 surface scaled by the seed-to-seed noise of the residuals).
 
-The optimiser sees only ``evaluate(list of unit points) -> list of (residuals, weights)``, so it
+A point whose simulation failed (evaluate returns ``(residuals, weights, True)``) keeps its
+penalty objective but is left out of the surfaces and of the choice of the result.
+
+The optimiser sees only ``evaluate(list of unit points) -> list of (residuals, weights[, failed])``, so it
 runs on any model; points are rounded by ``space.round`` before evaluation (stable spec hashes),
 and the whole sequence is deterministic given the evaluations: a resumed run proposes the same
 points again and finds them stored.
@@ -177,13 +180,14 @@ def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initi
     def run(points, batch_no):
         nonlocal weights
         out = evaluate(points)
-        for u, (r, w) in zip(points, out):
-            r, w = np.asarray(r, float), np.asarray(w, float)
+        for u, item in zip(points, out):
+            r, w = np.asarray(item[0], float), np.asarray(item[1], float)
+            failed = bool(item[2]) if len(item) > 2 else False
             if weights is None:
                 weights = w
             J = float(math.sqrt(np.sum(w * r * r) / w.sum())) if w.sum() > 0 else 0.0
             res.history.append({"index": len(res.history), "batch": batch_no, "u": np.asarray(u, float),
-                                "residuals": r, "objective": J})
+                                "residuals": r, "objective": J, "failed": failed})
         return [h["objective"] for h in res.history[-len(points):]]
 
     run(design, 0)
@@ -256,6 +260,7 @@ def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initi
     # favour a lucky noise draw, the surfaces alone a point they flatter
     U = np.array([h["u"] for h in res.history])
     near = np.sum((U - res.history[res.best]["u"]) ** 2, axis=1) <= (2.0 * res.surrogate.bandwidth) ** 2
+    near &= np.array([not h.get("failed") for h in res.history]) | (not any(not h.get("failed") for h in res.history))
     smooth = [res.surrogate.objective(u) if ok else np.inf for u, ok in zip(U, near)]
     score = [0.5 * (h["objective"] + v) for h, v in zip(res.history, smooth)]
     res.best = int(np.argmin(score))
@@ -265,8 +270,10 @@ def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initi
 
 
 def _fit(res, weights, center, delta, min_bandwidth=0.1):
-    U = np.array([h["u"] for h in res.history])
-    R = np.array([h["residuals"] for h in res.history])
+    # a point whose simulation failed says nothing about the response: leave it out of the surfaces
+    ok = [h for h in res.history if not h.get("failed")] or res.history
+    U = np.array([h["u"] for h in ok])
+    R = np.array([h["residuals"] for h in ok])
     return fit_surrogate(U, R, weights, center, bandwidth=max(2 * delta, min_bandwidth))
 
 
