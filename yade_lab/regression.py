@@ -634,8 +634,9 @@ def run_update(tier: str, out: str, reason: str, only=None, n_seeds: int | None 
         elif res.get("mode") != "test" and not res.get("ran"):
             done["engine"] = f"FAILED: {res.get('error', 'no script ran')}"
         else:
-            keep = {k: res.get(k) for k in ("mode", "command", "tests_run", "ran", "passed", "failed", "skipped",
+            keep = {k: res.get(k) for k in ("mode", "tests_run", "ran", "passed", "failed", "skipped",
                                             "wall_time_s") if k in res}
+            keep["engine_command"] = res.get("command")
             path = baseline_path(tier, f"engine-{engine}", root)
             atomic_write_json(path, {"subject": "engine", "tier": tier, **meta, **keep,
                                      "note": "scripts listed in 'failed' failed when the baseline was written and "
