@@ -417,6 +417,10 @@ _ENGINE_WORKER = r'''
 import argparse, json, os, sys, time as _t
 sys.path.insert(1, os.path.join(sys.argv[2], "py"))
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# yade.tests imports yade.mpy, which initialises Open MPI: a singleton would start an 'orted' daemon and
+# listen on TCP ports. Isolated singleton + shared-memory transports only: no daemon, no socket.
+os.environ.setdefault("OMPI_MCA_ess_singleton_isolated", "1")
+os.environ.setdefault("OMPI_MCA_btl", "self,vader")
 _t0 = _t.time()
 import yade, yade.config, yade.wrapper, yade.log, yade.system, yade.runtime, yade.libVersions
 if sys.argv[1] == "test":
@@ -462,7 +466,8 @@ def run_engine_check(mode: str, workdir: str, log=print, timeout_s: float = 1800
     """Run YADE's check scripts (mode 'check'/'checkall') or unit suite ('test') in a subprocess.
 
     YADE is imported as a library by Debian's python3 (no prompt on port 9000, no XMLRPC on 21000), in a
-    scratch directory (the checks write files into the working directory), one OpenMP thread."""
+    scratch directory (the checks write files into the working directory), one OpenMP thread, and Open MPI
+    (initialised by yade.mpy) as an isolated singleton on shared-memory transports (no orted, no TCP)."""
     if os.path.isdir(workdir):
         shutil.rmtree(workdir)
     os.makedirs(workdir)
