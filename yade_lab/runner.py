@@ -8,6 +8,7 @@ already exists, so running the same batch again runs only what is missing or fai
 """
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import subprocess
@@ -61,7 +62,11 @@ def run_spec(spec: RunSpec, out_dir: str, cache_dir: str | None = None, log=None
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     t0 = time.perf_counter()
     try:
-        out = exp.simulate(card, spec.params, spec.seed, cache_dir=cache_dir or default_cache_dir(), log=log)
+        kw = {}
+        if "checkpoint_dir" in inspect.signature(exp.simulate).parameters:
+            # a killed run resumes from here when the same spec runs again into the same directory
+            kw["checkpoint_dir"] = os.path.join(out_dir, ".checkpoints", spec.run_id)
+        out = exp.simulate(card, spec.params, spec.seed, cache_dir=cache_dir or default_cache_dir(), log=log, **kw)
     except RunFailed as exc:
         prov.update(wall_time_s=time.perf_counter() - t0, failure_cause=exc.cause, failure_message=str(exc))
         res = RunResult(spec=spec, status="failed", provenance=prov)

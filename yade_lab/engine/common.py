@@ -73,8 +73,16 @@ def energy_snapshot(law) -> dict:
             "damping_dissipation": float(damping), "kinetic_energy": float(Y.utils.kineticEnergy())}
 
 
-def check_finite(stage: str, probe_ids=None) -> None:
-    """Stop with a named cause if positions or forces became NaN (numerical instability)."""
+MAX_OVERLAP_RATIO = 1.0  # penetration depth / smaller radius: particles passing through each other
+
+
+def check_finite(stage: str, law=None, quasi_static: bool = False, energy_scale: float | None = None) -> None:
+    """Stop with a named cause when the run became numerically unstable (documented bounds):
+    NaN forces or kinetic energy; or a kinetic energy that jumped 100-fold since the last check *and*
+    exceeds the elastic energy stored in the contacts (a quasi-static run keeps it orders of magnitude
+    below; not applied with quasi_static=False, e.g. while a loose cloud is compacted), or exceeds
+    ``energy_scale`` (J; the servo passes target stress x volume, more than its boundary can supply), or an overlap beyond MAX_OVERLAP_RATIO of the smaller radius. Cheap: the unbalanced force and
+    kinetic energy come from YADE's C++; the rest is read only after such a jump."""
     Y = load_yade()
     O = Y.O
     ub = Y.utils.unbalancedForce()
@@ -82,6 +90,53 @@ def check_finite(stage: str, probe_ids=None) -> None:
     if not (math.isfinite(ub) or O.interactions.countReal() == 0) or not math.isfinite(ke):
         raise RunFailed("numerical_instability", f"NaN force or kinetic energy during {stage} at step {O.iter}: "
                                                  "reduce the time step (timestep_safety) or the loading rate")
+    if energy_scale is not None and ke > energy_scale:
+        raise RunFailed("numerical_instability",
+                        f"kinetic energy {ke:.3g} J exceeds {energy_scale:.3g} J (target stress x volume, more than the "
+                        f"boundary can supply) during {stage} at step {O.iter}: reduce timestep_safety or the rate")
+    last = getattr(check_finite, "_last_ke", None)
+    check_finite._last_ke = ke
+    if last is not None and ke > 100.0 * max(last, 1e-30):
+        worst = max_overlap_ratio()
+        elastic = float("inf")
+        if quasi_static:
+            law = law or _first_law()
+            elastic = float(law.elasticEnergy()) if law is not None else 0.0
+        if ke > elastic or worst > MAX_OVERLAP_RATIO:
+            raise RunFailed("numerical_instability",
+                            f"kinetic energy x{ke / max(last, 1e-30):.0f} to {ke:.3g} J (elastic {elastic:.3g} J), "
+                            f"largest overlap {worst:.2f} of a radius, during {stage} at step {O.iter}: reduce "
+                            "timestep_safety or the loading rate (inertial_number)")
+
+
+def _first_law():
+    Y = load_yade()
+    for e in Y.O.engines:
+        if isinstance(e, Y.InteractionLoop) and e.lawDispatcher.functors:
+            return e.lawDispatcher.functors[0]
+    return None
+
+
+def max_overlap_ratio() -> float:
+    """Largest sphere-sphere penetration depth over the smaller radius."""
+    Y = load_yade()
+    O = Y.O
+    worst = 0.0
+    for i in O.interactions:
+        if not i.isReal:
+            continue
+        b1, b2 = O.bodies[i.id1], O.bodies[i.id2]
+        if isinstance(b1.shape, Y.Sphere) and isinstance(b2.shape, Y.Sphere):
+            worst = max(worst, i.geom.penetrationDepth / min(b1.shape.radius, b2.shape.radius))
+    return worst
+
+
+def check_timestep(dt: float, critical: float, what: str) -> None:
+    """Refuse a time step beyond the stable one (sqrt(m_min / k_max) of a single contact)."""
+    if dt > critical:
+        raise RunFailed("timestep_beyond_stable",
+                        f"time step {dt:.3g} s exceeds the stable {critical:.3g} s ({what}): set timestep_safety "
+                        "below 1 (default 0.3)")
 
 
 class Stopwatch:

@@ -161,6 +161,18 @@ class BondBook:
         self.pairs = intact
         return len(intact)
 
+    def to_state(self) -> dict:
+        return {"pairs": [list(pr) for pr in self.pairs], "extra": [[a, b, v] for (a, b), v in self.extra.items()],
+                "formed": self.formed}
+
+    @classmethod
+    def from_state(cls, card, n_walls, state) -> "BondBook":
+        book = cls(card, n_walls)
+        book.pairs = [tuple(pr) for pr in state["pairs"]]
+        book.extra = {(a, b): v for a, b, v in state["extra"]}
+        book.formed = state["formed"]
+        return book
+
     @property
     def intact(self) -> int:
         return len(self.pairs)

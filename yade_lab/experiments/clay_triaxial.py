@@ -36,13 +36,20 @@ PARAMS = {
     "servo_step_budget": Param(400000, "-", "step budget per servo stage", minimum=100, kind="int"),
     "cloud_solid_fraction": Param(0.2, "-", "solid fraction of the initial random cloud", minimum=0.01,
                                   maximum=0.5),
-    "timestep_safety": Param(0.3, "-", "time step as a fraction of sqrt(m_min / k_max)", minimum=0.01,
-                             maximum=1.0),
+    "timestep_safety": Param(0.3, "-", "time step as a fraction of sqrt(m_min / k_max); above 1 the run "
+                                        "stops with cause timestep_beyond_stable", minimum=0.01, maximum=10.0),
+    "prepare_friction": Param(-1.0, "-", "friction of the preparation stage (-1: the card's); a fixed value gives "
+                                         "every friction of a calibration the same specimen", minimum=-1.0,
+                              maximum=100.0),
+    "allow_unstable_timestep": Param(False, "-", "fault injection only: run even with timestep_safety > 1",
+                                     kind="bool"),
     "prepare_damping": Param(0.3, "-", "local damping used only while preparing and consolidating (a numerical "
                                        "device to reach equilibrium; shear uses the card's damping)", minimum=0.0,
                              maximum=0.99),
     "bond_check_records": Param(2, "-", "bonds are checked for breakage (and a broken bond's stiffness removed) "
                                         "every this many samples of the curve", minimum=1, maximum=1000, kind="int"),
+    "checkpoint_every": Param(0.2, "-", "share of the shear between checkpoints (resume after a kill)",
+                              minimum=0.01, maximum=1.0),
     "bond_stage": Param("before_shear", "-", "when bonds form: on the contacts present just before shear",
                         kind="str", choices=("before_shear",)),
 }
@@ -51,7 +58,8 @@ QUICK = {"n_particles": 500, "records": 60}
 #: test parameters that determine the prepared specimen (the rest vary within a series)
 PREPARATION_KEYS = ("specimen", "n_particles", "reference_particles", "vessel_diameter", "vessel_height",
                     "preconsolidation_kpa", "servo_tolerance", "unbalanced_tolerance", "cloud_solid_fraction",
-                    "prepare_inertial_number", "timestep_safety", "bond_stage", "prepare_damping")
+                    "prepare_inertial_number", "timestep_safety", "bond_stage", "prepare_damping",
+                    "allow_unstable_timestep", "prepare_friction")
 
 #: the paper's series and its reference numbers
 SERIES = [{"confining_kpa": 100.0}, {"confining_kpa": 200.0}, {"confining_kpa": 400.0}]
@@ -64,10 +72,10 @@ def label(params) -> str:
     return f"{params['drainage']}-ocr{ocr:g}-{params['confining_kpa']:g}kpa"
 
 
-def simulate(card, params, seed, cache_dir=None, log=None):
+def simulate(card, params, seed, cache_dir=None, log=None, checkpoint_dir=None):
     """Run one test in YADE; returns the engine's dict (series in SI, YADE axes)."""
     from ..engine.triaxial import run_triaxial
-    return run_triaxial(card, params, seed, cache_dir=cache_dir, log=log)
+    return run_triaxial(card, params, seed, cache_dir=cache_dir, log=log, checkpoint_dir=checkpoint_dir)
 
 
 def prepare(card, params, seed, cache_dir=None, log=None):
