@@ -138,3 +138,32 @@ def test_bad_card_fails_before_simulation(tmp_path):
     assert r.returncode == 2
     assert str(card) in r.stderr and "stiffness" in r.stderr and "> 0" in r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_yade_batch_table_opens_no_socket(tmp_path):
+    """YADE's own yade-batch on a lab table (bin/yade-lab-batch): jobs complete, no listening socket."""
+    table = tmp_path / "t.table"
+    table.write_text("description experiment confining_kpa n_particles records axial_strain_max !OMP_NUM_THREADS\n"
+                     "a clay-triaxial 100 120 15 0.03 1\n"
+                     "b clay-triaxial 400 = = = 1\n")
+    out = tmp_path / "yb"
+    env = dict(os.environ, YADE_LAB_OUT=str(out), YADE_LAB_CACHE=str(tmp_path / "cache"))
+    proc = subprocess.Popen([os.path.join(ROOT, "bin", "yade-lab-batch"), "--job-threads=1", "-j", "2", str(table),
+                             os.path.join(ROOT, "scripts", "clay_triaxial.py")], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, env=env, cwd=str(tmp_path))
+    seen = set()
+    while proc.poll() is None:
+        seen |= listening_sockets(proc.pid)
+        time.sleep(0.05)
+    log = proc.stdout.read().decode()
+    assert proc.returncode == 0, log
+    assert log.count("(exit status 0)") == 2, log
+    assert not seen, f"listening sockets opened: {seen}"
+    assert len(list(out.glob("*.h5"))) == 2 and len(list(out.glob("*.csv"))) == 2
+
+
+def test_post_reads_run_files(undrained, tmp_path):
+    from yade_lab.post import cli as post_cli
+    res = post_cli.main([undrained.path], str(tmp_path / "post"))
+    assert (tmp_path / "post" / "post.json").exists()
+    assert res["files"], res

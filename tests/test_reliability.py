@@ -13,7 +13,7 @@ from yade_lab.runner import run_batch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 pytestmark = pytest.mark.yade
-TINY = {"n_particles": 150, "confining_kpa": 200.0, "records": 30, "axial_strain_max": 0.08}
+TINY = {"n_particles": 150, "confining_kpa": 200.0, "records": 30, "axial_strain_max": 0.08, "checkpoint_every": 0.2}
 
 SCRIPT = r"""
 import sys, numpy as np

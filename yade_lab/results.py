@@ -120,3 +120,9 @@ def result_run_id(path) -> str:
     import h5py
     with h5py.File(path, "r") as h5:
         return str(h5.attrs["run_id"])
+
+
+def run_curves(run: RunResult) -> list:
+    """The contract curves of a run (as its CSV export), for post-processing result files directly."""
+    from .experiments import get_experiment
+    return [get_experiment(run.spec.experiment).to_curve(run)]

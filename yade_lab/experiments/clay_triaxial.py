@@ -48,7 +48,8 @@ PARAMS = {
                              maximum=0.99),
     "bond_check_records": Param(2, "-", "bonds are checked for breakage (and a broken bond's stiffness removed) "
                                         "every this many samples of the curve", minimum=1, maximum=1000, kind="int"),
-    "checkpoint_every": Param(0.2, "-", "share of the shear between checkpoints (resume after a kill)",
+    "checkpoint_every": Param(0.5, "-", "share of the shear between checkpoints (resume after a kill); each costs "
+                                        "a save and reload of the scene, 0.7 s at 5,155 spheres",
                               minimum=0.01, maximum=1.0),
     "bond_stage": Param("before_shear", "-", "when bonds form: on the contacts present just before shear",
                         kind="str", choices=("before_shear",)),
