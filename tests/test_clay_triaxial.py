@@ -148,7 +148,8 @@ def test_yade_batch_table_opens_no_socket(tmp_path):
                      "b clay-triaxial 400 = = = 1\n")
     out = tmp_path / "yb"
     env = dict(os.environ, YADE_LAB_OUT=str(out), YADE_LAB_CACHE=str(tmp_path / "cache"))
-    proc = subprocess.Popen([os.path.join(ROOT, "bin", "yade-lab-batch"), "--job-threads=1", "-j", "2", str(table),
+    proc = subprocess.Popen([os.path.join(ROOT, "bin", "yade-lab-batch"), "--job-threads=1", "-j", "2",
+                             "--log", str(tmp_path / "job-@.log"), str(table),
                              os.path.join(ROOT, "scripts", "clay_triaxial.py")], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, env=env, cwd=str(tmp_path))
     seen = set()
