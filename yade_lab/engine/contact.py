@@ -117,7 +117,7 @@ class BondBook:
         O = Y.O
         if not self.card.has_bonds:
             return 0
-        ip2 = _find_functor("ip2")
+        ip2 = find_functor("ip2")
         ip2.setCohesionNow = True
         O.step()
         pairs = []
@@ -182,7 +182,8 @@ class BondBook:
         return self.formed - len(self.pairs)
 
 
-def _find_functor(label):
+def find_functor(label):
+    """The Ip2 or Law2 functor of the InteractionLoop with this label."""
     Y = load_yade()
     for e in Y.O.engines:
         if isinstance(e, Y.InteractionLoop):
@@ -190,10 +191,6 @@ def _find_functor(label):
                 if f.label == label:
                     return f
     raise KeyError(label)
-
-
-def find_functor(label):
-    return _find_functor(label)
 
 
 def dyad_geometry(volume: float, aspect_ratio: float) -> tuple[float, float]:

@@ -96,9 +96,6 @@ class TriaxialCell:
         t = contact_stress_tensor(self.volume(), first_sphere_id=0 if self.periodic else N_WALLS)
         return -np.diag(t).copy()
 
-    def external_work(self) -> float:
-        return float(self.ctrl.externalWork) if self.ctrl is not None else 0.0
-
     # --- control -----------------------------------------------------------------------------
     def servo(self, stress_pa: float, max_strain_rate: float):
         """Isotropic stress target (Pa, compression positive)."""
@@ -543,12 +540,6 @@ class Checkpointer:
         if self.dir and os.path.isdir(self.dir):
             import shutil
             shutil.rmtree(self.dir, ignore_errors=True)
-
-
-def _min_radius_ratio(card):
-    if card["size_ratio"] > 1:
-        return 1 - (card["size_ratio"] - 1) / (card["size_ratio"] + 1)
-    return 1.0
 
 
 def _shear_checks(series, params, stress_checks, card) -> dict:
