@@ -177,17 +177,8 @@ def validate_card(raw, source="<card>") -> MaterialCard:
 def load_card(path) -> MaterialCard:
     """Read and validate a YAML material card file."""
     path = os.fspath(path)
-    try:
-        with open(path, "r", encoding="utf-8") as fh:
-            text = fh.read()
-    except FileNotFoundError:
-        raise LabInputError(path, "<file>", "material card file does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise LabInputError(path, "<file>", f"cannot be read as UTF-8 text ({exc})") from None
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise LabInputError(path, "<yaml>", f"is not valid YAML ({str(exc).splitlines()[0]})") from None
+    from .fileio import read_yaml_file
+    raw = read_yaml_file(path, "material card file")
     return validate_card(raw, source=path)
 
 

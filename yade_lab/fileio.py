@@ -50,3 +50,23 @@ def _json_default(obj):
     except ImportError:  # pragma: no cover
         pass
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def read_yaml_file(path, what: str):
+    """Load a YAML file safely; a missing, unreadable or invalid file raises LabInputError naming it.
+
+    what: the kind of file for the message, e.g. 'material card file'."""
+    import yaml
+    from .errors import LabInputError
+    path = os.fspath(path)
+    try:
+        with open(path, "r", encoding="utf-8") as fh:
+            text = fh.read()
+    except FileNotFoundError:
+        raise LabInputError(path, "<file>", f"{what} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LabInputError(path, "<file>", f"cannot be read as UTF-8 text ({exc})") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise LabInputError(path, "<yaml>", f"is not valid YAML ({str(exc).splitlines()[0]})") from None

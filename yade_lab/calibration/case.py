@@ -33,7 +33,6 @@ import math
 import os
 from dataclasses import dataclass, field
 
-import yaml
 
 from ..cards import PHYSICAL_KEYS, SCHEMA, MaterialCard, load_card
 from ..errors import LabInputError
@@ -148,17 +147,8 @@ class Case:
 def load_case(path, require_parameters: bool = True) -> Case:
     """Read and validate a case file (every check happens here, before any simulation)."""
     path = os.fspath(path)
-    try:
-        with open(path, "r", encoding="utf-8") as fh:
-            text = fh.read()
-    except FileNotFoundError:
-        raise LabInputError(path, "<file>", "case file does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise LabInputError(path, "<file>", f"cannot be read as UTF-8 text ({exc})") from None
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise LabInputError(path, "<yaml>", f"is not valid YAML ({str(exc).splitlines()[0]})") from None
+    from ..fileio import read_yaml_file
+    raw = read_yaml_file(path, "case file")
     return validate_case(raw, path, require_parameters=require_parameters)
 
 
