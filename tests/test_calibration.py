@@ -426,3 +426,53 @@ def test_failed_points_stay_out_of_the_surfaces():
     best = space.from_unit(res.best_point["u"])
     assert not res.best_point["failed"]
     assert best["a"] == pytest.approx(0.3, abs=0.02)
+
+
+class OffsetToyModel(ToyModel):
+    """The toy direct shear with a 'size effect': tan(phi) larger by ``offset`` than the quick model's."""
+
+    def __init__(self, case, offset):
+        super().__init__(case)
+        self.offset = offset
+
+    def simulate_many(self, points, seeds=None):
+        shifted = [dict(p, rolling_resistance=p.get("rolling_resistance", 0.2) + self.offset) for p in points]
+        return super().simulate_many(shifted, seeds)
+
+
+def test_refine_corrects_the_quick_calibration_on_the_larger_size(tmp_path):
+    phi = math.degrees(math.atan(0.6 * 0.7 + 0.2))
+    for s in (50, 75, 100):
+        write_curve(tmp_path / f"s{s}.csv", direct_shear(normal_kpa=s, phi_deg=phi, noise=0.005, seed=99,
+                                                          max_strain=0.05, n=60))
+    card = yaml.safe_load(open(os.path.join(ROOT, "materials", "clay-seed000-table1.yaml")))
+    card.update(friction=0.3, rolling_resistance=0.2, bond_strength=0.0)
+    (tmp_path / "card.yaml").write_text(yaml.safe_dump(card))
+    raw = {"experiment": "rockfill-shear", "material": "card.yaml", "measured": [f"s{s}.csv" for s in (50, 75, 100)],
+           "parameters": {"friction": [0.05, 1.5]}, "budget": 12, "seed": 1, "sets": {"shear_strain_max": 0.05},
+           "refine": {"sets": {"shear_strain_max": 0.05}, "steps": 3, "tolerance": 0.01}}
+    (tmp_path / "case.yaml").write_text(yaml.safe_dump(raw))
+    case = load_case(tmp_path / "case.yaml")
+    assert case.refine["steps"] == 3 and case.refine["quick"] is False
+    full = []
+
+    def factory(fcase):
+        full.append(OffsetToyModel(fcase, offset=0.06))   # the larger size needs friction 0.6 instead of 0.7
+        return full[-1]
+    s = calibrate(case, str(tmp_path / "out"), model=ToyModel(case), refine_model=factory, log=lambda *_: None)
+    p = s["parameters"]["friction"]
+    assert p["calibrated"] == pytest.approx(0.7, abs=0.02)           # the quick model's answer
+    assert p["refined"] == pytest.approx(0.6, abs=0.02)              # corrected on the larger size
+    r = s["refine"]
+    assert r["objective_after"] < 0.5 * r["objective_before"]
+    assert 2 <= full[0].n <= 4                                       # a few larger-size runs, not a new search
+    from yade_lab.cards import load_card
+    assert load_card(tmp_path / "out" / "material-calibrated.yaml")["friction"] == p["refined"]
+    assert load_card(tmp_path / "out" / "material-calibrated-quick.yaml")["friction"] == p["calibrated"]
+    assert (tmp_path / "out" / "fit-refine.png").stat().st_size > 0
+    for bad, key in (({"steps": -1}, "refine.steps"), ({"step_limit": 2.0}, "refine.step_limit"),
+                     ({"speed": 1}, "refine.speed"), ("fast", "refine")):
+        (tmp_path / "bad.yaml").write_text(yaml.safe_dump(dict(raw, refine=bad)))
+        with pytest.raises(LabInputError) as e:
+            load_case(tmp_path / "bad.yaml")
+        assert e.value.key == key

@@ -31,7 +31,7 @@ from .plots import plot_fit, plot_history
 
 
 def calibrate(case, out: str, store: str | None = None, jobs: int | None = None, budget: int | None = None,
-              log=print, model=None) -> dict:
+              log=print, model=None, refine_model=None) -> dict:
     t0 = time.perf_counter()
     os.makedirs(out, exist_ok=True)
     store = store or case.store or os.path.join(out, "points")
@@ -115,6 +115,19 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
         sd = np.sqrt(np.maximum(np.diag(cov), 1e-300))
         corr = (cov / np.outer(sd, sd)).round(4).tolist()
 
+    refined = None
+    if case.refine is not None:
+        refined = refine(case, space, best["u"], jac, store, jobs, log, out, refine_model)
+        final_params = space.from_unit(refined["u"])
+        for name, entry in params_out.items():
+            entry["refined"] = final_params[name]
+        refined.pop("u")
+        quick_card = case.start_card.with_values(**best_params)
+        dump_card(quick_card, os.path.join(out, "material-calibrated-quick.yaml"),
+                  header=f"calibrated by yade-lab calibrate from {case.card_path} (before the refinement stage)\n"
+                         f"case: {case.path}")
+        best_params = final_params
+
     # outputs
     card = case.start_card.with_values(**best_params)
     card_path = os.path.join(out, "material-calibrated.yaml")
@@ -129,6 +142,8 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
                               title=f"{name}: J {ev_before.value:.3g} -> {ev_after.value:.3g}"))
     plots.append(plot_history([h["objective"] for h in res.history], os.path.join(out, "history.png")))
     _write_points(os.path.join(out, "points.csv"), res, space)
+    if refined is not None:
+        plots.append(refined.pop("plot"))
     counts = model.counts() if hasattr(model, "counts") else {}
     summary = {
         "case": case.summary(),
@@ -148,6 +163,7 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
                         "best_observed_index": res.best_observed,
                         "stop_reason": res.stop_reason, "noise_points": len(case.seeds), **counts},
         "material_out": card_path,
+        "refine": refined,
         "plots": plots,
         "store": os.path.abspath(store),
         "wall_time_s": round(time.perf_counter() - t0, 2),
@@ -161,6 +177,69 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
         f"{counts.get('points_reused', '?')} reused; {summary['wall_time_s']:.0f} s")
     log(f"[calibrate] results: {os.path.abspath(out)} (calibration.json, material-calibrated.yaml, *.png)")
     return summary
+
+
+def refine(case, space, u0, jac, store, jobs, log, out, model_factory=None) -> dict:
+    """Refinement at the ``refine`` specimen size (output space mapping).
+
+    The quick calibration's response surfaces give the Jacobian ``J = dr/du`` of the residuals; the
+    larger specimens give the residuals ``r_full`` themselves. Each step solves the bounded weighted
+    least-squares problem ``min ||W^1/2 (r_full + J du)||`` with ``|du_i| <= step_limit`` (scipy's
+    ``lsq_linear``) and simulates ``u + du`` at the larger size; a step that does not lower J there
+    is refused and the step limit halved. Stops when J <= ``refine.tolerance`` or after ``steps``.
+    Returns the history and the final point ``u`` (the lowest J observed at the larger size).
+    ``model_factory(case) -> model`` replaces the lab model of the larger size (tests).
+    """
+    import dataclasses
+    from scipy.optimize import lsq_linear
+    ref = case.refine
+    fcase = dataclasses.replace(case, blocks=ref["blocks"], refine=None)
+    fmodel = (model_factory(fcase) if model_factory is not None
+              else LabModel(fcase, os.path.join(store, "refine"), jobs=jobs, log=log))
+    measured = fcase.measured
+
+    def run(u):
+        sim = fmodel.simulate_many([space.from_unit(u)])[0]
+        return sim, obj.evaluate(measured, sim, case.weights, fmodel.blocks)
+
+    log(f"[calibrate] refine: calibrated point on the refinement specimens (sets {ref['sets']}, "
+        f"quick {ref['quick']}), at most {ref['steps']} step(s)")
+    u = np.asarray(u0, float)
+    sim, ev = run(u)
+    first_sim = sim
+    hist = [{"step": 0, "parameters": space.from_unit(u), "objective": ev.value, "accepted": True,
+             "features": [f.to_dict() for f in ev.features]}]
+    log(f"[calibrate] refine step 0: J {ev.value:.4g} at the larger size")
+    limit = ref["step_limit"]
+    for k in range(1, ref["steps"] + 1):
+        if ev.value <= ref["tolerance"]:
+            break
+        r, w = ev.residuals, ev.weights
+        if r.shape[0] != jac.shape[0]:
+            log("[calibrate] refine: the feature sets of the two sizes differ; stopping")
+            break
+        sw = np.sqrt(w)
+        lo = np.maximum(-limit, -u)
+        hi = np.minimum(limit, 1.0 - u)
+        du = lsq_linear(sw[:, None] * jac, -sw * r, bounds=(lo, hi + 1e-15)).x
+        u_new = np.clip(u + du, 0.0, 1.0)
+        sim_new, ev_new = run(u_new)
+        accepted = ev_new.value < ev.value
+        hist.append({"step": k, "parameters": space.from_unit(u_new), "objective": ev_new.value,
+                     "predicted_objective": obj.objective_value(r + jac @ (u_new - u), w),
+                     "accepted": bool(accepted), "features": [f.to_dict() for f in ev_new.features]})
+        log(f"[calibrate] refine step {k}: J {ev.value:.4g} -> {ev_new.value:.4g} "
+            f"({'accepted' if accepted else 'refused, step limit halved'})")
+        if accepted:
+            u, sim, ev = u_new, sim_new, ev_new
+        else:
+            limit /= 2.0
+    plot = plot_fit(measured, {"quick-calibrated": first_sim, "refined": sim}, os.path.join(out, "fit-refine.png"),
+                    title=f"refinement size: J {hist[0]['objective']:.3g} -> {ev.value:.3g}")
+    return {"u": u, "sets": ref["sets"], "quick": ref["quick"], "history": hist,
+            "objective_before": hist[0]["objective"], "objective_after": ev.value,
+            "method": "output space mapping: Gauss-Newton steps with the quick response surfaces' Jacobian "
+                      "on the residuals simulated at the refinement size", **fmodel.counts(), "plot": plot}
 
 
 def replicate_seeds(case) -> list:

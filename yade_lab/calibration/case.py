@@ -41,7 +41,7 @@ from ..measured import kind_for_experiment, read_curve
 from ..spec import validate_params
 from . import defaults
 
-TOP_KEYS = ("experiment", "material", "measured", "quick", "seed", "parameters", "budget", "seeds",
+TOP_KEYS = ("experiment", "material", "measured", "quick", "seed", "parameters", "budget", "seeds", "refine",
             "weights", "sets", "experiments", "tolerance", "batch", "initial_points", "store", "name",
             "sensitivity", "notes", "replicates")
 BLOCK_KEYS = ("experiment", "measured", "quick", "sets", "weight", "name")
@@ -116,6 +116,7 @@ class Case:
     store: str | None = None
     sensitivity: dict = field(default_factory=dict)
     replicates: int = 1
+    refine: dict | None = None   # full-size refinement stage (``_refine``), or None
 
     @property
     def experiment(self) -> str:
@@ -277,7 +278,42 @@ def validate_case(raw, path="<case>", require_parameters: bool = True) -> Case:
                 batch=_int(src, "batch", raw.get("batch", 2), 1),
                 initial_points=None if init is None else _int(src, "initial_points", init, 1),
                 store=store, sensitivity=sens, replicates=replicates)
+    case.refine = _refine(src, base, raw, case, extra)
     return case
+
+
+REFINE_KEYS = ("quick", "sets", "steps", "tolerance", "step_limit")
+
+
+def _refine(src, base, raw, case, extra):
+    """The optional ``refine`` block: after the (quick) calibration, correct the calibrated point on
+    larger specimens by Gauss-Newton steps that use the quick response surfaces' Jacobian with the
+    residuals measured at the larger size (output space mapping, docs/calibration.md)."""
+    ref = raw.get("refine")
+    if ref is None:
+        return None
+    if not isinstance(ref, dict):
+        raise LabInputError(src, "refine", f"must be a mapping ({', '.join(REFINE_KEYS)})")
+    for k in ref:
+        if k not in REFINE_KEYS:
+            raise LabInputError(src, f"refine.{k}", f"unknown key (known: {', '.join(REFINE_KEYS)})")
+    quick = _bool(src, "refine.quick", ref.get("quick", False))
+    sets = ref.get("sets", {}) or {}
+    if not isinstance(sets, dict):
+        raise LabInputError(src, "refine.sets", "must be a mapping of test parameter: value")
+    steps = _int(src, "refine.steps", ref.get("steps", 2), 0)
+    tol = _float(src, "refine.tolerance", ref.get("tolerance", case.tolerance), 0.0)
+    limit = _float(src, "refine.step_limit", ref.get("step_limit", 0.15), 1e-6)
+    if limit > 1.0:
+        raise LabInputError(src, "refine.step_limit", f"must be at most 1 (a share of each parameter's range), got {limit}")
+    blocks = []
+    if "experiment" in raw or "measured" in raw:
+        blocks.append(_block(src, base, {k: raw[k] for k in ("experiment", "measured") if k in raw},
+                             "<top level>", quick, sets))
+    for i, item in enumerate(extra):
+        blocks.append(_block(src, base, dict(item, quick=quick, sets=dict(item.get("sets", {}) or {}, **sets)),
+                             f"experiments[{i}]", quick, sets))
+    return {"blocks": blocks, "quick": quick, "sets": sets, "steps": steps, "tolerance": tol, "step_limit": limit}
 
 
 def _block(src, base, item, where, quick_default, top_sets) -> Block:
