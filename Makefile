@@ -84,3 +84,10 @@ discrepancy-demo:
 
 reliability:
 	$(PY) -m yade_lab.reliability
+
+# the hidden-effect proofs of the discrepancy workflow on YADE (tests/test_diagnosis_yade.py, ~7 min each on
+# one core; not part of make test): hidden bonds -> bond_cohesion, hidden rolling resistance ->
+# rolling_resistance, control -> null
+.PHONY: diagnosis-proof
+diagnosis-proof:
+	YADE_LAB_DIAGNOSIS_PROOF=1 $(PY) -m pytest -q -s tests/test_diagnosis_yade.py $(if $(ONLY),-k "$(ONLY)",)

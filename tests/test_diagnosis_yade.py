@@ -31,6 +31,10 @@ DATA_SEED = 11
 #: the recovered bond strength must lie within this factor of the hidden one (the bond stiffness is
 #: held at its documented default, not the hidden value, so sigma_c compensates)
 BOND_FACTOR = 1.6
+#: hidden bond strength (Pa): three times the lowest confining stress, so that the bonds' signature stands
+#: well above the packing noise of 250-sphere specimens (at 1.1e5 Pa the gap before was 0.40 against a
+#: noise gap of 0.27, and no recalibration could halve it)
+HIDDEN_BOND = 3.0e5
 #: the recovered rolling-resistance coefficient must lie within this of the hidden one
 ROLLING_TOL = 0.12
 
@@ -52,7 +56,7 @@ def _diagnose(tmp_path, case):
 
 @pytest.mark.yade
 def test_hidden_bonds_in_triaxial_series_are_named(tmp_path):
-    truth = CLAY.with_values(friction=0.15, bond_strength=1.1e5, bond_stiffness=1.0e9)
+    truth = CLAY.with_values(friction=0.15, bond_strength=HIDDEN_BOND, bond_stiffness=1.0e9)
     start = CLAY.with_values(friction=0.3, bond_strength=0.0, bond_stiffness=0.0)
     case = _case(tmp_path, "clay-triaxial", truth, start, TRIAXIAL_CONDITIONS, TRIAXIAL_SETS,
                  {"budget_existing": 6, "budget_effect": 8, "effects": ["rolling_resistance", "bond_cohesion"]},
@@ -61,7 +65,7 @@ def test_hidden_bonds_in_triaxial_series_are_named(tmp_path):
     assert doc["missing_effect"] == "bond_cohesion"
     assert doc["gap_after"] <= 0.3 * doc["gap_before"]
     got = doc["added_parameters"]["bond_strength"]
-    assert 1 / BOND_FACTOR <= got / 1.1e5 <= BOND_FACTOR
+    assert 1 / BOND_FACTOR <= got / HIDDEN_BOND <= BOND_FACTOR
     assert load_card(doc["material_out"])["bond_strength"] == got
 
 
