@@ -22,10 +22,10 @@ weights: {points: 0.0, phi_peak: 1.0, phi_cs: 1.0}
 tolerance: 0.005            # J = 0.5 %: about 0.1 deg on each angle
 batch: 2
 # full-size correction of the quick calibration (docs/calibration.md, "Refinement"): the calibrated point at
-# 5,155 spheres (the full-size verification), then at most two Gauss-Newton steps there
+# 5,155 spheres (the full-size verification), then at most three Gauss-Newton steps there
 refine:
   quick: false
-  steps: 2
+  steps: 3
   tolerance: 0.01           # J = 1 %: about 0.2 deg on each angle
 sensitivity:
   parameters: [stiffness, friction, bond_strength, bond_stiffness]

@@ -230,6 +230,10 @@ def refine(case, space, u0, jac, store, jobs, log, out, model_factory=None) -> d
                      "accepted": bool(accepted), "features": [f.to_dict() for f in ev_new.features]})
         log(f"[calibrate] refine step {k}: J {ev.value:.4g} -> {ev_new.value:.4g} "
             f"({'accepted' if accepted else 'refused, step limit halved'})")
+        # Broyden's rank-one update: the Jacobian learns the larger size's response along the step taken
+        step = u_new - u
+        if float(step @ step) > 1e-12 and ev_new.residuals.shape == r.shape:
+            jac = jac + np.outer(ev_new.residuals - r - jac @ step, step) / float(step @ step)
         if accepted:
             u, sim, ev = u_new, sim_new, ev_new
         else:
@@ -238,8 +242,8 @@ def refine(case, space, u0, jac, store, jobs, log, out, model_factory=None) -> d
                     title=f"refinement size: J {hist[0]['objective']:.3g} -> {ev.value:.3g}")
     return {"u": u, "sets": ref["sets"], "quick": ref["quick"], "history": hist,
             "objective_before": hist[0]["objective"], "objective_after": ev.value,
-            "method": "output space mapping: Gauss-Newton steps with the quick response surfaces' Jacobian "
-                      "on the residuals simulated at the refinement size", **fmodel.counts(), "plot": plot}
+            "method": "output space mapping: Gauss-Newton steps with the quick response surfaces' Jacobian, "
+                      "Broyden-updated after each step, on the residuals simulated at the refinement size", **fmodel.counts(), "plot": plot}
 
 
 def replicate_seeds(case) -> list:
