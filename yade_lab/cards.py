@@ -34,7 +34,13 @@ from .errors import LabInputError
 
 CARD_VERSION = 1
 
-CONTACT_MODELS = ("linear",)
+CONTACT_MODELS = ("linear", "hertz_mindlin")
+#: keys a Hertz-Mindlin card (sand, seed 001) does not need: its stiffness comes from E and nu, its sizes
+#: from a sieve table
+HERTZ_OPTIONAL = ("stiffness", "diameter")
+#: keys added for Hertz-Mindlin cards; a card of another contact model only holds them when it gives them
+HERTZ_KEYS = ("young_modulus", "poisson_ratio", "rolling_damping", "sieve_table", "sieve_pan", "max_diameter",
+              "fines_diameter")
 
 
 @dataclass(frozen=True)
@@ -76,7 +82,24 @@ SCHEMA: dict[str, Key] = {
     "clump_aspect_ratio": Key("-", "length / width of a clump particle (1 = sphere)", 1.0, minimum=1.0,
                               maximum=3.0),
     "damping": Key("-", "YADE local non-viscous damping coefficient", 0.2, minimum=0.0, maximum=0.99),
+    # Hertz-Mindlin cards (contact_model: hertz_mindlin; sand, seed 001, docs/sand.md)
+    "young_modulus": Key("Pa", "particle Young's modulus E (Hertz-Mindlin)", None, minimum=0.0, exclusive_min=True,
+                         maximum=1e13),
+    "poisson_ratio": Key("-", "particle Poisson's ratio nu (Hertz-Mindlin)", None, minimum=0.0, maximum=0.5),
+    "rolling_damping": Key("-", "rolling viscous damping coefficient eta of Ai et al. (recorded; YADE's "
+                                "Hertz-Mindlin law has no such term, docs/sand.md)", 0.0, minimum=0.0, maximum=10.0),
+    "sieve_table": Key("mm", "sieve analysis: [opening_mm, retained_mass] rows, coarsest first, first row the top "
+                             "sieve with 0 retained (yade_lab.gradation)", None, kind="sieve"),
+    "sieve_pan": Key("-", "mass passing the last sieve (same unit as the table; left out as fines)", 0.0,
+                     minimum=0.0),
+    "max_diameter": Key("m", "cap on the coarsest modelled diameter", None, minimum=0.0, exclusive_min=True,
+                        maximum=10.0),
+    "fines_diameter": Key("m", "sieve classes finer than this are left out (fines)", 7.5e-5, minimum=0.0,
+                          maximum=10.0),
 }
+
+#: keys without a default that every card must give (Hertz-Mindlin cards: see HERTZ_OPTIONAL)
+REQUIRED_KEYS = ("stiffness", "friction", "diameter")
 
 #: keys a calibration may vary (all floats with physical meaning)
 PHYSICAL_KEYS = ("stiffness", "stiffness_ratio", "friction", "bond_strength", "bond_stiffness",
@@ -147,10 +170,14 @@ def validate_card(raw, source="<card>") -> MaterialCard:
         if not isinstance(key, str) or key not in SCHEMA:
             known = ", ".join(SCHEMA)
             raise LabInputError(source, key, f"unknown key (known keys: {known})")
+    hertz = raw.get("contact_model") == "hertz_mindlin"
     for key, rule in SCHEMA.items():
+        if key in HERTZ_KEYS and key not in raw and not hertz:
+            continue  # cards of the other contact models keep exactly their former keys (and run ids)
         value = raw.get(key, rule.default)
         if value is None:
-            if key in ("density", "bulk_density"):
+            if key in ("density", "bulk_density") or key not in REQUIRED_KEYS or (
+                    key in HERTZ_OPTIONAL and raw.get("contact_model") == "hertz_mindlin"):
                 values[key] = None
                 continue
             raise LabInputError(source, key, f"is required ({rule.doc}, in {rule.unit})")
@@ -159,6 +186,9 @@ def validate_card(raw, source="<card>") -> MaterialCard:
                 raise LabInputError(source, key, f"must be text, got {type(value).__name__}")
             if rule.choices and value not in rule.choices:
                 raise LabInputError(source, key, f"must be one of {', '.join(rule.choices)}, got {value!r}")
+        elif rule.kind == "sieve":
+            from .gradation import validate_sieve_table
+            value = validate_sieve_table(source, key, value)
         elif rule.kind == "int":
             if isinstance(value, bool) or not isinstance(value, int):
                 raise LabInputError(source, key, f"must be an integer, got {value!r}")
@@ -169,6 +199,16 @@ def validate_card(raw, source="<card>") -> MaterialCard:
     if (values["density"] is None) == (values["bulk_density"] is None):
         raise LabInputError(source, "density", "give exactly one of 'density' (particle) or 'bulk_density' "
                                                "(matched to the specimen), in kg/m3")
+    if values["contact_model"] == "hertz_mindlin":
+        for key in ("young_modulus", "poisson_ratio"):
+            if values[key] is None:
+                raise LabInputError(source, key, f"is required by contact_model hertz_mindlin ({SCHEMA[key].doc})")
+        if values["sieve_table"] is None and values["diameter"] is None:
+            raise LabInputError(source, "sieve_table", "a hertz_mindlin card needs a sieve_table (or a uniform "
+                                                       "'diameter' in m)")
+        if values["sieve_table"] is not None:
+            from .gradation import size_classes
+            size_classes(values["sieve_table"], values["max_diameter"], values["fines_diameter"], source=source)
     if values["bond_strength"] > 0 and values["bond_stiffness"] < 0:
         raise LabInputError(source, "bond_stiffness", "must be >= 0 Pa/m when bonds are on")
     return MaterialCard(values=values, path=str(source))

@@ -66,6 +66,8 @@ def run_spec(spec: RunSpec, out_dir: str, cache_dir: str | None = None, log=None
         if "checkpoint_dir" in inspect.signature(exp.simulate).parameters:
             # a killed run resumes from here when the same spec runs again into the same directory
             kw["checkpoint_dir"] = os.path.join(out_dir, ".checkpoints", spec.run_id)
+        if "out_dir" in inspect.signature(exp.simulate).parameters:
+            kw["out_dir"] = out_dir  # side files of a run (sand-shear: micromechanics snapshots)
         out = exp.simulate(card, spec.params, spec.seed, cache_dir=cache_dir or default_cache_dir(), log=log, **kw)
     except RunFailed as exc:
         prov.update(wall_time_s=time.perf_counter() - t0, failure_cause=exc.cause, failure_message=str(exc))

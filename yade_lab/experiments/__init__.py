@@ -8,6 +8,7 @@ from ..errors import LabInputError
 EXPERIMENTS = {
     "clay-triaxial": "yade_lab.experiments.clay_triaxial",
     "rockfill-shear": "yade_lab.experiments.rockfill_shear",
+    "sand-shear": "yade_lab.experiments.sand_shear",
 }
 
 

@@ -1,0 +1,696 @@
+"""Direct shear test of a coarse sand in YADE: rectangular split box, Hertz-Mindlin, rolling friction (seed 001).
+
+Geometry (z vertical, gravity -z, shear along +x; the shear plane is z = H_l):
+
+- inner box [0, L] x [0, W] x [0, H_l + H_u]: lower half z < H_l, upper half z > H_l (paper: three layers of
+  8 mm, so H = 24 mm; L = W = 60 mm assumed, docs/sand.md);
+- every wall is a YADE ``Box`` (one body each, so its force is read directly): lower half = bottom plate,
+  left block (x in [-ext, 0], z in [0, H_l]; its top face is the shelf that closes the gap under the upper
+  box when the lower box has moved), right wall, front and back walls (long enough in x for the whole
+  travel); upper half = left wall, right block (x in [L, L + ext], z > H_l: closes the top of the lower box
+  where it sticks out), front, back walls and the top plate. ext = travel + 2 d_max.
+- Walls are FrictMat with the particles' E and nu and friction ``wall_friction`` (Hertz contacts).
+
+Stages (each timed, steps counted):
+
+1. ``generate``: the sieve table's diameters (``yade_lab.gradation``) for the solid volume of the 24 mm box
+   at ``fill_void_ratio`` are split at random into three layers; each layer is placed at random (random
+   sequential addition, no overlap) in a slab above the surface at solid fraction ``cloud_solid_fraction``
+   and falls under gravity (x ``generation_gravity_factor``) until the unbalanced force is below
+   ``generation_unbalanced``, then the next layer (paper 2.5). Friction ``generation_friction`` (mu_i),
+   no rolling friction, Young's modulus x ``generation_young_factor`` (a numerical device: under the
+   sand's own weight the overlaps stay below 1e-3 of a radius with either modulus, and the confinement
+   that follows uses the card's modulus), local damping ``prepare_damping``. Positions and radii are
+   cached (``.npz`` keyed by everything that determines them).
+2. ``confine``: the scene is rebuilt with the card's E (contacts start unloaded), still mu_i and no
+   rolling; the top plate comes down at v_max to the surface, then the PID servo of Eq. 12 holds the
+   target force sigma_n L W until stress, top-plate movement and unbalanced force have settled.
+3. ``shear``: friction and rolling friction switch to the card's (every existing contact updated), the
+   lower half moves at v along +x to ``shear_displacement_mm`` while the servo keeps the force.
+   v = I L_b sqrt(sigma_n / rho) / d50 with L_b = ``shear_band_thickness`` x d50 (the band carries the
+   shear rate; so v = I x 10 x sqrt(sigma_n / rho), the same at every upscaling).
+
+Servo (paper Eq. 12, Python between chunks of ``servo_chunk`` steps): with the force error
+e = F_target - F_top (N, > 0: too little force), the top plate's velocity for the next chunk is
+``v = -(kp e + ki sum(e) + kd (e - e_prev) / dt_s)``, dt_s = chunk x dt, clipped to v_max. The gains are
+given dimensionless in PARAMS (``servo_kp``, ``servo_ki``, ``servo_kd``) and turned into the paper's
+(m/s/N, m/s/N, m/N) by the top plate's contact stiffness K_c (sum of kn of its contacts):
+kp = servo_kp / (K_c dt_s), ki = servo_ki / (K_c dt_s), kd = servo_kd / K_c, so one set of gains works at
+every scale and pressure; the SI gains used are reported.
+
+Contact law: Ip2_FrictMat_FrictMat_MindlinPhys + Law2_ScGeom_MindlinPhys_Mindlin(includeMoment=True):
+Hertz normal force, Mindlin tangential stiffness, Coulomb limit (Eqs. 3-6 exactly); rolling: an elastic
+spring with constant stiffness kr (``krot``) capped at maxBendPl |Fn| (the elastic-plastic spring of
+Ai et al., Eqs. 8-9; kr of Eq. 10 is force dependent, here the median of 2.25 kn mu_r^2 R*^2 over the
+contacts at the start of shear), maxBendPl = mu_r R* for every contact existing at the start of shear
+and eta Rmean = (mu_r / 2) (R1 + R2) / 2 for later ones (exact for equal spheres); no rolling viscous
+damping (Eq. 11), no twisting resistance. See docs/sand.md.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+
+import numpy as np
+
+from . import load_yade, yade_version
+from .common import Stopwatch, check_finite, inertial_number, shear_rate_for_inertial_number
+from ..errors import RunFailed
+from ..spec import canonical_json
+
+GRAVITY = 9.81
+PREP_VERSION = 1
+
+
+# ---- geometry and sizes (no YADE) --------------------------------------------------------------------
+def box_geometry(params) -> dict:
+    s = float(params["box_scale"])
+    L, W = params["box_length"] * s, params["box_width"] * s
+    hl, hu = params["lower_height"], params["upper_height"]
+    return {"length": L, "width": W, "lower_height": hl, "upper_height": hu, "height": hl + hu, "area": L * W}
+
+
+def gradation_classes(card, params):
+    from ..gradation import size_classes
+    if card.get("sieve_table") is None:
+        d = float(card["diameter"]) * params["upscale"]
+        return [(d, d, 1.0)]
+    return size_classes(card["sieve_table"], card.get("max_diameter"), card.get("fines_diameter"),
+                        scale=params["upscale"], source=card.get("source") or "<card>")
+
+
+def specimen_diameters(card, params, seed) -> np.ndarray:
+    """Diameters (m) of the specimen: the solid volume of the box of height H at ``fill_void_ratio``."""
+    from ..gradation import diameters_for_volume
+    geo = box_geometry(params)
+    vs = geo["area"] * geo["height"] / (1.0 + params["fill_void_ratio"])
+    return diameters_for_volume(gradation_classes(card, params), vs, np.random.default_rng(seed))
+
+
+def rayleigh_timestep(r_min, density, young, poisson) -> float:
+    """Rayleigh wave time step (s) of the smallest sphere: pi r sqrt(rho / G) / (0.1631 nu + 0.8766)."""
+    g = young / (2.0 * (1.0 + poisson))
+    return math.pi * r_min * math.sqrt(density / g) / (0.1631 * poisson + 0.8766)
+
+
+def shear_velocity(params, d50, density) -> tuple[float, float]:
+    """(v in m/s, length scale L in m): v = rate L, rate from the target inertial number at sigma_n with d50."""
+    sigma = params["normal_stress_kpa"] * 1e3
+    L = params["shear_band_thickness"] * d50
+    return shear_rate_for_inertial_number(params["inertial_number"], d50, density, sigma) * L, L
+
+
+def _d50(diam) -> float:
+    d = np.sort(diam)
+    cm = np.cumsum(d ** 3) / np.sum(d ** 3)
+    return float(d[np.searchsorted(cm, 0.5)])
+
+
+# ---- the scene ----------------------------------------------------------------------------------------
+class SandBox:
+    """The split box: wall ids, materials, measurements and control."""
+
+    def __init__(self, card, params, young, friction, wall_top, d_max):
+        Y = load_yade()
+        O = Y.O
+        O.reset()
+        self.geo = g = box_geometry(params)
+        self.params = params
+        L, W, hl = g["length"], g["width"], g["lower_height"]
+        t = max(d_max, 1e-4)  # wall thickness
+        ext = params["shear_displacement_mm"] * 1e-3 + 2 * d_max
+        self.ext = ext
+        nu = card["poisson_ratio"]
+        rho = card["density"]
+        self.wmat = Y.FrictMat(young=young, poisson=nu, density=rho, frictionAngle=math.atan(card["wall_friction"]),
+                               label="walls")
+        self.pmat = Y.FrictMat(young=young, poisson=nu, density=rho, frictionAngle=math.atan(friction),
+                               label="grains")
+        O.materials.append(self.wmat)
+        O.materials.append(self.pmat)
+
+        def box(lo, hi):
+            c = tuple((a + b) / 2 for a, b in zip(lo, hi))
+            e = tuple((b - a) / 2 for a, b in zip(lo, hi))
+            return O.bodies.append(Y.utils.box(center=c, extents=e, fixed=True, material=self.wmat, wire=True))
+
+        top = wall_top
+        self.bottom = box((-ext - t, -t, -t), (L + ext + t, W + t, 0.0))
+        self.lower_left = box((-ext, -t, 0.0), (0.0, W + t, hl))
+        self.lower_right = box((L, -t, 0.0), (L + t, W + t, hl))
+        self.lower_front = box((-ext - t, -t, 0.0), (L + ext + t, 0.0, hl))
+        self.lower_back = box((-ext - t, W, 0.0), (L + ext + t, W + t, hl))
+        self.upper_left = box((-t, -t, hl), (0.0, W + t, top))
+        self.upper_right = box((L, -t, hl), (L + ext, W + t, top))
+        self.upper_front = box((-ext - t, -t, hl), (L + ext + t, 0.0, top))
+        self.upper_back = box((-ext - t, W, hl), (L + ext + t, W + t, top))
+        self.top = box((0.0, 0.0, top), (L, W, top + t))
+        self.t = t
+        self.lower_half = [self.bottom, self.lower_left, self.lower_right, self.lower_front, self.lower_back]
+        self.upper_half = [self.upper_left, self.upper_right, self.upper_front, self.upper_back, self.top]
+        self.n_walls = len(O.bodies)
+        self.sphere_ids = []
+        self.v_sum = 0.0
+        self.e_prev = None
+
+    def add_spheres(self, centres, radii):
+        Y = load_yade()
+        ids = Y.O.bodies.append([Y.utils.sphere(tuple(c), float(r), material=self.pmat) for c, r in zip(centres, radii)])
+        self.sphere_ids += list(ids)
+        return ids
+
+    def engines(self, dt, damping, gravity, rolling=None):
+        """rolling: None (no rolling friction) or (krot, eta)."""
+        Y = load_yade()
+        O = Y.O
+        krot, eta = rolling if rolling else (0.0, 0.0)
+        O.engines = [Y.ForceResetter(),
+                     Y.InsertionSortCollider([Y.Bo1_Sphere_Aabb(), Y.Bo1_Box_Aabb()], label="collider"),
+                     Y.InteractionLoop([Y.Ig2_Sphere_Sphere_ScGeom(), Y.Ig2_Box_Sphere_ScGeom()],
+                                       [Y.Ip2_FrictMat_FrictMat_MindlinPhys(krot=krot, ktwist=0.0, eta=eta, label="ip2")],
+                                       [Y.Law2_ScGeom_MindlinPhys_Mindlin(includeMoment=rolling is not None,
+                                                                          label="law")]),
+                     Y.NewtonIntegrator(damping=damping, gravity=Y.Vector3(0, 0, -gravity), label="newton")]
+        O.dt = dt
+
+    # ---- measurement
+    def force(self, ids) -> np.ndarray:
+        O = load_yade().O
+        f = np.zeros(3)
+        for i in ids:
+            v = O.forces.f(i)
+            f += (v[0], v[1], v[2])
+        return f
+
+    def top_z(self) -> float:
+        """z of the top plate's lower face (m)."""
+        return float(load_yade().O.bodies[self.top].state.pos[2]) - self.t / 2.0
+
+    def lower_x(self) -> float:
+        return float(load_yade().O.bodies[self.bottom].state.pos[0])
+
+    def top_force(self) -> float:
+        """Vertical force (N, compression positive) of the spheres on the top plate."""
+        return float(self.force([self.top])[2])
+
+    def top_stiffness(self) -> float:
+        O = load_yade().O
+        return float(sum(i.phys.kn for i in O.interactions.withBody(self.top) if i.isReal))
+
+    def positions(self) -> np.ndarray:
+        O = load_yade().O
+        return np.array([tuple(O.bodies[i].state.pos) for i in self.sphere_ids])
+
+    def radii(self) -> np.ndarray:
+        O = load_yade().O
+        return np.array([O.bodies[i].shape.radius for i in self.sphere_ids])
+
+    def solid_volume(self) -> float:
+        return float(np.sum(4.0 / 3.0 * math.pi * self.radii() ** 3))
+
+    def void_ratio(self, height=None) -> float:
+        h = self.top_z() if height is None else height
+        return self.geo["area"] * h / self.solid_volume() - 1.0
+
+    def escaped(self) -> int:
+        p = self.positions()
+        g = self.geo
+        e = self.ext + 2 * self.t
+        bad = (p[:, 2] < -self.t) | (p[:, 2] > self.top_z() + self.t) | (p[:, 1] < -self.t) | \
+              (p[:, 1] > g["width"] + self.t) | (p[:, 0] < -e) | (p[:, 0] > g["length"] + e)
+        return int(np.sum(bad))
+
+    # ---- control
+    def set_lower_velocity(self, vx):
+        O = load_yade().O
+        for i in self.lower_half:
+            O.bodies[i].state.vel = (vx, 0, 0)
+
+    def set_top_velocity(self, vz):
+        load_yade().O.bodies[self.top].state.vel = (0, 0, vz)
+
+    def pid_velocity(self, target_force, dt_s, kp, ki, kd, v_max) -> tuple[float, dict]:
+        """Eq. 12: top plate velocity (m/s, + up) from the force error, its running sum and its derivative.
+        The dimensionless gains become SI ones through the top plate's contact stiffness K_c."""
+        e = target_force - self.top_force()
+        k = self.top_stiffness()
+        if k <= 0.0:
+            self.e_prev = None
+            return -v_max, {}
+        kp_si, ki_si, kd_si = kp / (k * dt_s), ki / (k * dt_s), kd / k
+        self.v_sum += e
+        # anti-windup: the integral part alone never asks for more than v_max
+        if ki_si > 0:
+            self.v_sum = float(np.clip(self.v_sum, -v_max / ki_si, v_max / ki_si))
+        de = 0.0 if self.e_prev is None else (e - self.e_prev) / dt_s
+        self.e_prev = e
+        v = -(kp_si * e + ki_si * self.v_sum + kd_si * de)
+        return float(np.clip(v, -v_max, v_max)), {"kp": kp_si, "ki": ki_si, "kd": kd_si}
+
+
+# ---- generation (three layers under gravity) -----------------------------------------------------------
+def _place_layer(radii, x_rng, y_rng, z0, solid_fraction, rng, others=None):
+    """Random sequential addition of spheres (largest first) in the slab x_rng x y_rng x [z0, z0 + h]."""
+    area = (x_rng[1] - x_rng[0]) * (y_rng[1] - y_rng[0])
+    vol = float(np.sum(4.0 / 3.0 * math.pi * radii ** 3))
+    h = vol / (solid_fraction * area)
+    order = np.argsort(-radii, kind="stable")
+    rmax = float(radii.max())
+    cell = 2 * rmax
+    for attempt in range(8):
+        grid = {}
+        pos = np.zeros((len(radii), 3))
+        ok = True
+        for j in order:
+            r = radii[j]
+            placed = False
+            for _ in range(400):
+                p = np.array([rng.uniform(x_rng[0] + r, x_rng[1] - r), rng.uniform(y_rng[0] + r, y_rng[1] - r),
+                              rng.uniform(z0 + r, z0 + h - r)])
+                key = tuple((p // cell).astype(int))
+                clash = False
+                for dx in (-1, 0, 1):
+                    for dy in (-1, 0, 1):
+                        for dz in (-1, 0, 1):
+                            for q, rq in grid.get((key[0] + dx, key[1] + dy, key[2] + dz), ()):
+                                if (p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 + (p[2] - q[2]) ** 2 < (r + rq) ** 2:
+                                    clash = True
+                                    break
+                            if clash:
+                                break
+                        if clash:
+                            break
+                    if clash:
+                        break
+                if not clash:
+                    grid.setdefault(key, []).append((p, r))
+                    pos[j] = p
+                    placed = True
+                    break
+            if not placed:
+                ok = False
+                break
+        if ok:
+            return pos, h
+        h *= 1.2
+    raise RunFailed("generation_failed", "could not place a layer's spheres without overlap: lower "
+                                         "cloud_solid_fraction")
+
+
+def _generate(card, params, seed, log):
+    Y = load_yade()
+    O = Y.O
+    rng = np.random.default_rng(seed + 7919)
+    diam = specimen_diameters(card, params, seed)
+    if len(diam) > params["max_particles"]:
+        raise RunFailed("too_many_particles", f"{len(diam)} spheres exceed max_particles "
+                                              f"{params['max_particles']}: raise it or the upscale")
+    radii = diam / 2.0
+    geo = box_geometry(params)
+    n_layers = int(params["layers"])
+    layers = np.array_split(np.arange(len(radii)), n_layers)  # the diameters are already shuffled
+    d_max = float(diam.max())
+    sf = params["cloud_solid_fraction"]
+    vs = float(np.sum(4 / 3 * math.pi * radii ** 3))
+    h_cloud = vs / n_layers / (sf * geo["area"])
+    wall_top = geo["height"] + 2.5 * h_cloud + 4 * d_max
+    young = card["young_modulus"] * params["generation_young_factor"]
+    box = SandBox(card, params, young, params["generation_friction"], wall_top, d_max)
+    dt = params["timestep_safety"] * rayleigh_timestep(float(radii.min()), card["density"], young,
+                                                       card["poisson_ratio"])
+    g = GRAVITY * params["generation_gravity_factor"]
+    box.engines(dt, params["prepare_damping"], g)
+    surface = 0.0
+    info_layers = []
+    budget = int(params["step_budget"])
+    for k, idx in enumerate(layers):
+        r = radii[idx]
+        pos, h = _place_layer(r, (0.0, geo["length"]), (0.0, geo["width"]), surface + 0.2 * d_max, sf, rng)
+        box.add_spheres(pos, r)
+        t_fall = math.sqrt(2.0 * (h + 0.2 * d_max) / g)
+        it0 = O.iter
+        min_steps = int(1.5 * t_fall / O.dt)
+        while True:
+            O.run(200, True)
+            check_finite("generate")
+            ub = Y.utils.unbalancedForce()
+            if O.iter - it0 >= min_steps and ub < params["generation_unbalanced"]:
+                break
+            if O.iter - it0 > budget:
+                raise RunFailed("generation_not_settled", f"layer {k + 1}: unbalanced force {ub:.3g} after "
+                                                          f"{O.iter - it0} steps: raise step_budget")
+        p = box.positions()
+        rr = box.radii()
+        surface = float(np.max(p[:, 2] + rr))
+        info_layers.append({"layer": k + 1, "particles": int(len(idx)), "steps": O.iter - it0,
+                            "unbalanced_force": float(ub), "surface_m": surface, "cloud_height_m": h})
+        if log:
+            log(f"  generate: layer {k + 1}/{n_layers} settled in {O.iter - it0} steps, surface {surface * 1e3:.2f} mm")
+    pos = box.positions()
+    rr = box.radii()
+    top = np.sort(pos[:, 2] + rr)[-max(1, len(rr) // 50):].mean()
+    info = {"particles": int(len(rr)), "steps": O.iter, "layers": info_layers, "dt_s": O.dt,
+            "surface_height_m": float(top), "escaped": box.escaped(),
+            "void_ratio_loose": float(geo["area"] * top / vs - 1.0)}
+    if info["escaped"]:
+        raise RunFailed("particles_escaped", f"{info['escaped']} spheres left the box during generation")
+    return pos, rr, info
+
+
+def _prep_key(card, params, seed) -> str:
+    from ..experiments.sand_shear import PREPARATION_KEYS as keys
+    mat = {k: card.get(k) for k in ("young_modulus", "poisson_ratio", "density", "wall_friction", "sieve_table",
+                                    "max_diameter", "fines_diameter", "diameter")}
+    blob = canonical_json({"card": mat, "params": {k: params[k] for k in keys}, "seed": seed,
+                           "yade": yade_version(), "prep_version": PREP_VERSION})
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def prepare(card, params, seed, cache_dir, log=None):
+    """Generated specimen (centres, radii, info) from the cache or by three-layer gravity generation."""
+    key = _prep_key(card, params, seed)
+    path = os.path.join(cache_dir, f"sand-{key}.npz") if cache_dir else None
+    meta = path + ".json" if path else None
+    if path and os.path.exists(path) and os.path.exists(meta):
+        with np.load(path) as z:
+            pos, rr = z["centres"].copy(), z["radii"].copy()
+        with open(meta) as fh:
+            info = json.load(fh)
+        info["cached"] = True
+        return pos, rr, info
+    t0 = time.perf_counter()
+    pos, rr, info = _generate(card, params, seed, log)
+    info.update(key=key, wall_time_s=time.perf_counter() - t0, cached=False)
+    if path:
+        os.makedirs(cache_dir, exist_ok=True)
+        tmp = path + f".{os.getpid()}.part.npz"
+        np.savez(tmp, centres=pos, radii=rr)
+        os.replace(tmp, path)
+        from ..fileio import atomic_write_json
+        atomic_write_json(meta, info)
+    return pos, rr, info
+
+
+# ---- confinement and shear -----------------------------------------------------------------------------
+def _servo_until_settled(box, target_force, params, v_max, log):
+    Y = load_yade()
+    O = Y.O
+    chunk = int(params["servo_chunk"])
+    tol = params["servo_tolerance"]
+    window = int(params["settle_window"])
+    dz_tol = params["settle_displacement"] * box.d50
+    budget = int(params["step_budget"])
+    start = O.iter
+    hist = []
+    gains = {}
+    while True:
+        v, g = box.pid_velocity(target_force, chunk * O.dt, params["servo_kp"], params["servo_ki"], params["servo_kd"],
+                                v_max)
+        gains = g or gains
+        box.set_top_velocity(v)
+        O.run(chunk, True)
+        check_finite("confine")
+        f = box.top_force()
+        z = box.top_z()
+        hist.append((O.iter, z))
+        while hist and hist[0][0] < O.iter - window:
+            hist.pop(0)
+        err = abs(f / target_force - 1.0)
+        moved = abs(z - hist[0][1]) if O.iter - start >= window else float("inf")
+        ub = Y.utils.unbalancedForce()
+        if err < tol and moved < dz_tol and ub < params["unbalanced_tolerance"]:
+            return {"steps": O.iter - start, "stress_error": err, "stress_kpa": f / box.geo["area"] / 1e3,
+                    "target_kpa": target_force / box.geo["area"] / 1e3, "top_movement_over_window_m": moved,
+                    "unbalanced_force": ub, "gains_si": gains}
+        if O.iter - start > budget:
+            raise RunFailed("servo_not_converged", f"confine: normal stress error {err:.3g} (tolerance {tol}), top "
+                                                   f"plate moved {moved:.3g} m over {window} steps, unbalanced "
+                                                   f"{ub:.3g} after {O.iter - start} steps")
+        if log and (O.iter - start) % (chunk * 200) == 0:
+            log(f"  confine: step {O.iter - start}, sigma_n {f / box.geo['area'] / 1e3:.2f} kPa, error {err:.3f}, "
+                f"unbalanced {ub:.3f}")
+
+
+def _switch_to_shear_contacts(box, card, params):
+    """Card friction and rolling friction on every existing contact (and for new ones); returns (krot, eta)."""
+    Y = load_yade()
+    O = Y.O
+    mu = card["friction"]
+    mur = card.get("rolling_resistance", 0.0)
+    box.pmat.frictionAngle = math.atan(mu)
+    tw = math.tan(min(math.atan(mu), math.atan(card["wall_friction"])))
+    krs = []
+    contacts = []
+    for i in O.interactions:
+        if not i.isReal:
+            continue
+        wall = i.id1 < box.n_walls or i.id2 < box.n_walls
+        i.phys.tangensOfFrictionAngle = tw if wall else mu
+        if wall:
+            r = O.bodies[i.id2 if i.id1 < box.n_walls else i.id1].shape.radius
+            rstar = r
+        else:
+            r1, r2 = O.bodies[i.id1].shape.radius, O.bodies[i.id2].shape.radius
+            rstar = r1 * r2 / (r1 + r2)
+            krs.append(2.25 * i.phys.kn * mur ** 2 * rstar ** 2)
+        contacts.append((i, rstar))
+    krot = float(np.median(krs)) if krs else 0.0
+    if mur > 0:
+        for i, rstar in contacts:
+            i.phys.kr = krot
+            i.phys.ktw = 0.0
+            i.phys.maxBendPl = mur * rstar
+    eta = 0.5 * mur
+    for e in O.engines:
+        if isinstance(e, Y.InteractionLoop):
+            ip2 = e.physDispatcher.functors[0]
+            ip2.krot, ip2.eta, ip2.ktwist = (krot, eta, 0.0) if mur > 0 else (0.0, 0.0, 0.0)
+            e.lawDispatcher.functors[0].includeMoment = mur > 0
+    return krot, eta
+
+
+def _contacts_array(box):
+    """Sphere-sphere contacts: columns x1(3) x2(3) normal(3) fn fs id1 id2 (SI)."""
+    Y = load_yade()
+    O = Y.O
+    rows = []
+    for i in O.interactions:
+        if not i.isReal or i.id1 < box.n_walls or i.id2 < box.n_walls:
+            continue
+        p1, p2 = O.bodies[i.id1].state.pos, O.bodies[i.id2].state.pos
+        n = i.geom.normal
+        rows.append((p1[0], p1[1], p1[2], p2[0], p2[1], p2[2], n[0], n[1], n[2], i.phys.normalForce.norm(),
+                     i.phys.shearForce.norm(), i.id1, i.id2))
+    return np.array(rows) if rows else np.zeros((0, 13))
+
+
+def _vtk(box, base, tag):
+    try:
+        from yade import export
+        vtk = export.VTKExporter(f"{base}-{tag}")
+        vtk.exportSpheres(ids=list(box.sphere_ids), what=dict(radius="b.shape.radius", vel="b.state.vel"))
+        vtk.exportInteractions(ids=[(i.id1, i.id2) for i in load_yade().O.interactions
+                                    if i.isReal and i.id1 >= box.n_walls and i.id2 >= box.n_walls],
+                               what=dict(fn="i.phys.normalForce.norm()", fs="i.phys.shearForce.norm()"))
+        return True
+    except Exception as exc:  # VTK files are a by-product: a failure is reported, not fatal
+        return f"VTKExporter failed: {exc}"
+
+
+def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=None) -> dict:
+    """One sand direct shear test. Returns {'series', 'units', 'checks', 'info'} (SI).
+
+    snapshot_base: path prefix; when given, micromechanics data (``<base>-micro.npz``) and VTK files of the
+    start and end of shear are written."""
+    Y = load_yade()
+    O = Y.O
+    watch = Stopwatch()
+    watch.start("generate")
+    centres, radii, prep = prepare(card, params, seed, cache_dir, log)
+    rho = card["density"]
+    sigma = params["normal_stress_kpa"] * 1e3
+    geo = box_geometry(params)
+    target_force = sigma * geo["area"]
+    diam = 2 * radii
+    d50 = _d50(diam)
+    d_max = float(diam.max())
+    # ---- confinement with the card's modulus, generation friction, no rolling
+    watch.start("confine")
+    box = SandBox(card, params, card["young_modulus"], params["generation_friction"],
+                  prep["surface_height_m"] + 2 * d_max, d_max)
+    box.d50 = d50
+    box.add_spheres(centres, radii)
+    dt = params["timestep_safety"] * rayleigh_timestep(float(radii.min()), rho, card["young_modulus"],
+                                                       card["poisson_ratio"])
+    box.engines(dt, params["prepare_damping"], GRAVITY)
+    v_max = shear_rate_for_inertial_number(params["prepare_inertial_number"], d50, rho, sigma) * geo["height"]
+    gap = box.top_z() - prep["surface_height_m"]
+    if gap > 0:
+        box.set_top_velocity(-v_max)
+        O.run(max(1, int(gap / v_max / O.dt)), True)
+    conv = _servo_until_settled(box, target_force, params, v_max, log)
+    h0 = box.top_z()
+    vs = box.solid_volume()
+    e0 = geo["area"] * h0 / vs - 1.0
+    emax, emin = params["e_max"], params["e_min"]
+    # ---- shear
+    watch.start("shear")
+    krot, eta = _switch_to_shear_contacts(box, card, params)
+    for e in O.engines:
+        if isinstance(e, Y.NewtonIntegrator):
+            e.damping = card["damping"]
+    v, L = shear_velocity(params, d50, rho)
+    u_max = params["shear_displacement_mm"] * 1e-3
+    chunk = int(params["servo_chunk"])
+    total = int(math.ceil(u_max / v / O.dt))
+    per_rec = max(1, int(round(total / int(params["records"]) / chunk)))
+    x0 = box.lower_x()
+    micro = {}
+    if snapshot_base:
+        micro["contacts_start"] = _contacts_array(box)
+        micro["ids"] = np.array(box.sphere_ids)
+        micro["radii"] = box.radii()
+        micro["pos_start"] = box.positions()
+        micro["vtk_start"] = _vtk(box, snapshot_base, "start")
+    window_u = params["velocity_window_mm"] * 1e-3
+    marks = {"a": (0.0, "pos_start"), "b": (window_u, "pos_start_window"), "c": (u_max - window_u, "pos_end_window")}
+    times = {}
+    box.set_lower_velocity(v)
+    it0 = O.iter
+    t0 = time.perf_counter()
+    rows = []
+    k = 0
+    A0 = geo["area"]
+    while True:
+        u = box.lower_x() - x0
+        if snapshot_base:
+            for tag, (um, name) in marks.items():
+                if tag not in times and u >= um - 1e-12:
+                    times[tag] = O.time
+                    micro[name] = box.positions()
+        if k % per_rec == 0 or u >= u_max - 1e-12:
+            fu, fl = box.force(box.upper_half), box.force(box.lower_half)
+            area = geo["width"] * max(geo["length"] - u, 1e-12)
+            fn = box.top_force()
+            rows.append({"shear_displacement": u, "contact_area": area, "shear_force_upper": float(fu[0]),
+                         "shear_force_lower": float(-fl[0]), "shear_stress": float(fu[0]) / area,
+                         "normal_force": fn, "normal_stress": fn / A0, "normal_stress_on_plane": fn / area,
+                         "normal_displacement": box.top_z() - h0,
+                         "void_ratio": geo["area"] * box.top_z() / vs - 1.0,
+                         "unbalanced_force": float(Y.utils.unbalancedForce()),
+                         "coordination": float(Y.utils.avgNumInteractions(skipFree=False)),
+                         "inertial_number": inertial_number(v / L, d50, rho, max(fn / A0, 1.0)),
+                         "step": float(O.iter - it0), "time": float((O.iter - it0) * O.dt)})
+            if log and len(rows) % 20 == 0:
+                log(f"  shear: u {u * 1e3:.2f} mm, tau {rows[-1]['shear_stress'] / 1e3:.2f} kPa, "
+                    f"sigma_n {fn / A0 / 1e3:.2f} kPa")
+        if u >= u_max - 1e-12:
+            break
+        n = min(chunk, max(1, int(math.ceil((u_max - u) / v / O.dt))))
+        vz, _ = box.pid_velocity(target_force, n * O.dt, params["servo_kp"], params["servo_ki"], params["servo_kd"],
+                                 v_max)
+        box.set_top_velocity(vz)
+        O.run(n, True)
+        check_finite("shear")
+        k += 1
+    wall = time.perf_counter() - t0
+    steps = {"generate": prep["steps"], "confine": conv["steps"], "shear": O.iter - it0}
+    if snapshot_base:
+        times["d"] = O.time
+        micro["pos_end"] = box.positions()
+        micro["contacts_end"] = _contacts_array(box)
+        micro["vtk_end"] = _vtk(box, snapshot_base, "end")
+        micro["times"] = np.array([times.get(t, np.nan) for t in "abcd"])
+    box.set_lower_velocity(0.0)
+    box.set_top_velocity(0.0)
+    watch.stop()
+    escaped = box.escaped()
+    series = {key: np.array([row[key] for row in rows]) for key in rows[0]}
+    checks = _checks(series, params, conv, escaped)
+    units = {"shear_displacement": "m", "contact_area": "m2", "shear_force_upper": "N", "shear_force_lower": "N",
+             "shear_stress": "Pa", "normal_force": "N", "normal_stress": "Pa", "normal_stress_on_plane": "Pa",
+             "normal_displacement": "m", "void_ratio": "-", "unbalanced_force": "-", "coordination": "-",
+             "inertial_number": "-", "step": "-", "time": "s"}
+    n_sph = len(box.sphere_ids)
+    n_contacts = int(O.interactions.countReal())
+    info = {"preparation": prep, "particles": n_sph, "contacts_end": n_contacts, "box": geo, "density": rho,
+            "dt_s": O.dt, "d50_m": d50, "d_max_m": d_max, "d_min_m": float(diam.min()), "d_mean_m": float(diam.mean()),
+            "specimen_height_over_d_max": geo["height"] / d_max, "box_length_over_d_max": geo["length"] / d_max,
+            "void_ratio_at_shear_start": e0, "relative_density_at_shear_start": (emax - e0) / (emax - emin),
+            "void_ratio_end": float(series["void_ratio"][-1]),
+            "specimen_height_at_shear_start_m": h0, "shear_velocity_m_per_s": v, "shear_rate_length_scale_m": L,
+            "shear_rate_per_s": v / L, "servo_max_velocity_m_per_s": v_max, "confinement": conv,
+            "rolling": {"krot_N_m_per_rad": krot, "eta_yade": eta, "mu_r": card.get("rolling_resistance", 0.0),
+                        "rolling_damping_card": card.get("rolling_damping", 0.0),
+                        "rolling_damping_modelled": False},
+            "stage_steps": steps, "stage_wall_time_s": watch.stages,
+            "shear_particle_steps_per_s": n_sph * steps["shear"] / max(wall, 1e-9)}
+    if snapshot_base:
+        vtk = {k: micro.pop(k) for k in ("vtk_start", "vtk_end")}
+        info["vtk"] = vtk
+        meta = {"box_length": geo["length"], "box_width": geo["width"], "lower_height": geo["lower_height"],
+                "height": h0, "shear_velocity": v, "d_mean": float(diam.mean()), "d50": d50,
+                "upscale": params["upscale"], "normal_stress_kpa": params["normal_stress_kpa"],
+                "window_m": window_u, "u_max_m": u_max}
+        np.savez(snapshot_base + "-micro.npz", meta=json.dumps(meta), **micro)
+        info["micro_file"] = os.path.basename(snapshot_base + "-micro.npz")
+    return {"series": series, "units": units, "checks": checks, "info": info}
+
+
+def _checks(series, params, conv, escaped) -> dict:
+    target = params["normal_stress_kpa"] * 1e3
+    sn = series["normal_stress"][1:]
+    tol = params["normal_stress_tolerance"]
+    err = float(np.max(np.abs(sn / target - 1.0))) if len(sn) else 0.0
+    mean_err = float(abs(np.mean(sn) / target - 1.0)) if len(sn) else 0.0
+    out = {"servo": {"target_kpa": target / 1e3, "stress_kpa": conv["stress_kpa"],
+                     "relative_error": conv["stress_error"], "tolerance": params["servo_tolerance"],
+                     "ok": bool(conv["stress_error"] < params["servo_tolerance"])},
+           "normal_stress_held": {"target_kpa": target / 1e3, "max_relative_error": err,
+                                  "mean_relative_error": mean_err, "tolerance": tol,
+                                  "ok": bool(mean_err <= tol / 5 and err <= tol)},
+           "particles_contained": {"escaped": escaped, "ok": escaped == 0}}
+    inertial = series["inertial_number"][1:]
+    ub = series["unbalanced_force"][1:]
+    q = {"target_inertial_number": params["inertial_number"],
+         "inertial_number_limit": params["quasi_static_inertial_number"],
+         "median_inertial_number": float(np.median(inertial)) if len(inertial) else None,
+         "median_unbalanced_force": float(np.median(ub)) if len(ub) else None,
+         "unbalanced_tolerance": params["quasi_static_unbalanced"]}
+    q["ok"] = bool((q["median_inertial_number"] or 0) <= params["quasi_static_inertial_number"]
+                   and (q["median_unbalanced_force"] or 0) <= params["quasi_static_unbalanced"])
+    out["quasi_static"] = q
+    fu, fl = series["shear_force_upper"][1:], series["shear_force_lower"][1:]
+    if len(fu):
+        scale = max(float(np.max(np.abs(fu))), 1e-30)
+        dev = float(np.median(np.abs(fu - fl)) / scale)
+        out["force_balance"] = {"median_relative_difference_upper_lower": dev, "tolerance": 0.25,
+                                "ok": bool(dev <= 0.25)}
+    return out
+
+
+def bare_shear_throughput(card, params, seed, cache_dir, steps) -> dict:
+    """Particle-steps/s of a bare YADE ``O.run`` on the same confined specimen, engines and lower-box motion
+    (no servo, no records): the reference of the lab's shear throughput (yade_lab.bench)."""
+    Y = load_yade()
+    O = Y.O
+    centres, radii, prep = prepare(card, params, seed, cache_dir)
+    rho = card["density"]
+    d50 = _d50(2 * radii)
+    box = SandBox(card, params, card["young_modulus"], card["friction"], prep["surface_height_m"], float(2 * radii.max()))
+    box.add_spheres(centres, radii)
+    dt = params["timestep_safety"] * rayleigh_timestep(float(radii.min()), rho, card["young_modulus"],
+                                                       card["poisson_ratio"])
+    mur = card.get("rolling_resistance", 0.0)
+    box.engines(dt, card["damping"], GRAVITY, rolling=(1e-6, 0.5 * mur) if mur > 0 else None)
+    O.run(200, True)  # contacts exist
+    v, _ = shear_velocity(params, d50, rho)
+    box.set_lower_velocity(v)
+    t0 = time.perf_counter()
+    O.run(int(steps), True)
+    wall = time.perf_counter() - t0
+    return {"particles": len(box.sphere_ids), "steps": int(steps), "wall_time_s": wall,
+            "particle_steps_per_s": len(box.sphere_ids) * steps / wall}
