@@ -505,6 +505,7 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
 
     snapshot_base: path prefix; when given, micromechanics data (``<base>-micro.npz``) and VTK files of the
     start and end of shear are written."""
+    from ..post.shear import rectangular_contact_area
     Y = load_yade()
     O = Y.O
     watch = Stopwatch()
@@ -573,7 +574,7 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
                     micro[name] = box.positions()
         if k % per_rec == 0 or u >= u_max - 1e-12:
             fu, fl = box.force(box.upper_half), box.force(box.lower_half)
-            area = geo["width"] * max(geo["length"] - u, 1e-12)
+            area = rectangular_contact_area(geo["width"], geo["length"], u)  # Eq. 13: A(dh) = W (L - dh)
             fn = box.top_force()
             rows.append({"shear_displacement": u, "contact_area": area, "shear_force_upper": float(fu[0]),
                          "shear_force_lower": float(-fl[0]), "shear_stress": float(fu[0]) / area,
@@ -644,14 +645,15 @@ def _checks(series, params, conv, escaped) -> dict:
     target = params["normal_stress_kpa"] * 1e3
     sn = series["normal_stress"][1:]
     tol = params["normal_stress_tolerance"]
+    tol_max = params["normal_stress_max_error"]
     err = float(np.max(np.abs(sn / target - 1.0))) if len(sn) else 0.0
     mean_err = float(abs(np.mean(sn) / target - 1.0)) if len(sn) else 0.0
     out = {"servo": {"target_kpa": target / 1e3, "stress_kpa": conv["stress_kpa"],
                      "relative_error": conv["stress_error"], "tolerance": params["servo_tolerance"],
                      "ok": bool(conv["stress_error"] < params["servo_tolerance"])},
            "normal_stress_held": {"target_kpa": target / 1e3, "max_relative_error": err,
-                                  "mean_relative_error": mean_err, "tolerance": tol,
-                                  "ok": bool(mean_err <= tol / 5 and err <= tol)},
+                                  "mean_relative_error": mean_err, "tolerance_mean": tol, "tolerance_max": tol_max,
+                                  "ok": bool(mean_err <= tol and err <= tol_max)},
            "particles_contained": {"escaped": escaped, "ok": escaped == 0}}
     inertial = series["inertial_number"][1:]
     ub = series["unbalanced_force"][1:]

@@ -61,8 +61,11 @@ PARAMS = {
     "servo_chunk": Param(20, "-", "steps between servo updates", minimum=1, maximum=100000, kind="int"),
     "servo_tolerance": Param(0.01, "-", "relative normal stress error accepted at the end of confinement",
                              minimum=1e-5, maximum=0.5),
-    "normal_stress_tolerance": Param(0.1, "-", "largest relative normal stress error during shear (the mean "
-                                               "must be within a fifth of it)", minimum=1e-5, maximum=1.0),
+    "normal_stress_tolerance": Param(0.02, "-", "largest relative error of the mean normal stress during shear",
+                                     minimum=1e-5, maximum=1.0),
+    "normal_stress_max_error": Param(0.25, "-", "largest relative normal stress error of a single record during "
+                                               "shear (the four times upscaled box has ~80 grains on the top "
+                                               "plate: its force fluctuates)", minimum=1e-5, maximum=10.0),
     "settle_window": Param(1000, "-", "steps over which the top plate must have stopped", minimum=10, kind="int"),
     "settle_displacement": Param(0.005, "d50", "largest top plate movement over settle_window", minimum=1e-6,
                                  maximum=1.0),
@@ -87,9 +90,9 @@ PARAMS = {
                                 minimum=0.01, maximum=10.0),
 }
 
-#: the four times upscaled material (~1,000 spheres) in the full box at I = 1e-2 (the upper end of the quasi-static
-#: range): about a minute per test on one core
-QUICK = {"upscale": 4.0, "records": 50, "inertial_number": 1e-2}
+#: the four times upscaled material (~1,000 spheres) in the full box at I = 5e-3 (half the quasi-static limit):
+#: one to two minutes per test on one core
+QUICK = {"upscale": 4.0, "records": 50, "inertial_number": 5e-3}
 PREPARATION_KEYS = ("box_length", "box_width", "lower_height", "upper_height", "box_scale", "upscale",
                     "fill_void_ratio", "max_particles", "layers", "generation_friction", "generation_young_factor",
                     "generation_gravity_factor", "cloud_solid_fraction", "generation_unbalanced", "timestep_safety",

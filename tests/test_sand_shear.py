@@ -1,0 +1,165 @@
+"""Sand direct shear (seed 001): area correction, sieve-table gradation, card, series, and a tiny YADE box."""
+import math
+import os
+
+import numpy as np
+import pytest
+
+from yade_lab.errors import LabInputError
+from yade_lab.post.shear import rectangular_contact_area, shear_stress_on_contact
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CARD = os.path.join(REPO, "materials", "sand-seed001-table3.yaml")
+
+
+# ---- Eq. 13: shear stress on the shrinking contact area (no YADE) -----------------------------------
+def test_area_correction_hand_values():
+    # 60 x 60 mm box: A(0) = 3600 mm2, A(8 mm) = 60 x 52 = 3120 mm2, A(60 mm) = 0
+    assert rectangular_contact_area(0.06, 0.06, 0.0) == pytest.approx(3.6e-3, rel=1e-12)
+    assert rectangular_contact_area(0.06, 0.06, 0.008) == pytest.approx(3.12e-3, rel=1e-12)
+    assert rectangular_contact_area(0.06, 0.06, -0.008) == pytest.approx(3.12e-3, rel=1e-12)
+    assert rectangular_contact_area(0.06, 0.06, 0.07) == 0.0
+    # T = 300 N: 83.33 kPa on the full area, 96.15 kPa at 8 mm (13.3 % more)
+    tau = shear_stress_on_contact(np.array([300.0, 300.0]),
+                                  rectangular_contact_area(0.06, 0.06, np.array([0.0, 0.008])))
+    assert tau[0] == pytest.approx(300 / 3.6e-3, rel=1e-12)
+    assert tau[1] == pytest.approx(96153.846, rel=1e-6)
+    with pytest.raises(LabInputError):
+        shear_stress_on_contact(np.array([1.0]), np.array([0.0]))
+
+
+# ---- sieve table -> diameters (no YADE) ---------------------------------------------------------------
+def test_card_sieve_table_reproduces_its_mass_fractions():
+    from yade_lab import gradation as g
+    from yade_lab.cards import load_card
+    card = load_card(CARD)
+    assert card["contact_model"] == "hertz_mindlin" and card["young_modulus"] == 5e9
+    table = card["sieve_table"]
+    want = g.modelled_fractions(table, card["max_diameter"], card["fines_diameter"])
+    # fines (1 % in the pan) left out, their mass shared: 84 / 99 on No. 16
+    assert want[1] == pytest.approx(84 / 99, rel=1e-12) and want[2] == pytest.approx(13 / 99, rel=1e-12)
+    assert want.sum() == pytest.approx(1.0)
+    classes = g.size_classes(table, card["max_diameter"], card["fines_diameter"])
+    assert classes[-1][1] == pytest.approx(1.6e-3)  # coarsest capped at 1.6 mm
+    vs = 0.06 * 0.06 * 0.024 / 1.679
+    for scale, tol in ((1.0, 0.002), (4.0, 0.01)):
+        cls = g.size_classes(table, card["max_diameter"], card["fines_diameter"], scale=scale)
+        d = g.diameters_for_volume(cls, vs, np.random.default_rng(3))
+        got = g.retained_fractions(d, table, scale=scale)
+        assert np.max(np.abs(got - want)) < tol, (scale, got, want)
+        assert d.max() <= 1.6e-3 * scale and d.min() >= 0.3e-3 * scale
+        assert np.sum(d ** 3) * math.pi / 6 == pytest.approx(vs, rel=2 * tol)
+    # full size: ~66,000 spheres, mean diameter ~1 mm (the paper: ~70,000, mean radius 0.5 mm)
+    d1 = g.diameters_for_volume(classes, vs)
+    assert 60000 < len(d1) < 72000 and d1.mean() == pytest.approx(1.0e-3, rel=0.05)
+    # parallel gradation: x2 -> 1/8 of the spheres
+    d2 = g.diameters_for_volume(g.size_classes(table, card["max_diameter"], card["fines_diameter"], scale=2.0), vs)
+    assert len(d2) == pytest.approx(len(d1) / 8, rel=0.01)
+
+
+def test_user_sieve_table_and_linear_diameters():
+    from yade_lab import gradation as g
+    table = [[4.75, 0], [2.0, 30], [0.85, 40], [0.425, 20], [0.075, 10]]
+    cls = g.size_classes(table, fines_diameter=7.5e-5)
+    assert [round(c[2], 6) for c in cls] == [0.1, 0.2, 0.4, 0.3]
+    d = g.diameters_for_volume(cls, 2e-4, np.random.default_rng(0))
+    got = g.retained_fractions(d, table)
+    assert np.allclose(got[1:5], [0.3, 0.4, 0.2, 0.1], atol=0.01)
+    # within a class the diameters are spread evenly (linearly) between the two openings
+    sel = np.sort(d[(d >= 0.425e-3) & (d < 0.85e-3)])
+    assert abs(np.median(sel) - 0.6375e-3) < 0.01e-3
+
+
+@pytest.mark.parametrize("table, what", [
+    ([[1.0, 0]], "at least two"),
+    ([[1.0, 0], [2.0, 5]], "decrease"),
+    ([[2.0, 1], [1.0, 5]], "top sieve"),
+    ([[2.0, 0], [1.0, -5]], ">= 0"),
+    ([[2.0, 0], [1.0, "a"]], "finite number"),
+    ([[2.0, 0], [0.05, 5]], "fines"),
+    ("sand", "at least two"),
+])
+def test_bad_sieve_tables(table, what):
+    from yade_lab.cards import load_card, validate_card
+    raw = load_card(CARD).to_dict()
+    raw["sieve_table"] = table
+    with pytest.raises(LabInputError, match=what) as exc:
+        validate_card(raw, source="sand.yaml")
+    assert exc.value.file == "sand.yaml" and exc.value.key.startswith("sieve_table")
+
+
+def test_hertz_card_rules():
+    from yade_lab.cards import load_card, validate_card
+    raw = load_card(CARD).to_dict()
+    bad = dict(raw)
+    del bad["young_modulus"]
+    with pytest.raises(LabInputError, match="young_modulus"):
+        validate_card(bad)
+    with pytest.raises(LabInputError, match="max_diameter"):
+        validate_card(dict(raw, max_diameter=5e-4))  # mass on the 0.6 mm sieve above the cap
+    # linear cards keep exactly their keys (their run ids do not change)
+    lin = load_card(os.path.join(REPO, "materials", "rockfill-seed000-table3.yaml")).to_dict()
+    assert "sieve_table" not in lin and "young_modulus" not in lin
+
+
+def test_series_and_summary():
+    from yade_lab.experiments import get_experiment
+    from yade_lab.lab import build_specs
+    exp = get_experiment("sand-shear")
+    specs = build_specs("sand-shear", quick=True)
+    assert [s.params["normal_stress_kpa"] for s in specs] == [40.0, 80.0, 160.0]
+    assert all(s.params["upscale"] == 4.0 for s in specs)
+    assert exp.label(specs[0].params) == "shear-40kpa-x4"
+    post = {"series": {"direct_shear": {"peak": {"normal_stress_kpa": [40.0, 80.0, 160.0],
+                                                 "shear_strength_kpa": [40.0, 70.0, 130.0],
+                                                 "envelope": {"c_kpa": 10.0, "phi_deg": 36.9, "r2": 0.99}}}}}
+    out = exp.series_summary(post)
+    assert out["mohr_coulomb_peak"]["phi_deg"] == 36.9
+    assert out["mohr_coulomb_peak"]["laboratory_strength_kpa"][2] == pytest.approx(8 + 160 * math.tan(math.radians(35)))
+
+
+# ---- a tiny box in YADE: servo and density -> peak -------------------------------------------------
+# 36 x 36 mm box, four times upscaled grains (~370 spheres), 3 mm of shear at 160 kPa
+TINY = {"upscale": 4.0, "box_scale": 0.6, "shear_displacement_mm": 3.0, "inertial_number": 1e-2,
+        "records": 30, "normal_stress_kpa": 160.0, "normal_stress_max_error": 0.35}
+
+
+@pytest.fixture(scope="module")
+def dense_and_loose(tmp_path_factory):
+    from yade_lab.cards import load_card
+    from yade_lab.experiments import sand_shear as exp
+    from yade_lab.spec import validate_params
+    try:
+        from yade_lab.engine import load_yade
+        load_yade()
+    except Exception as exc:  # pragma: no cover
+        pytest.skip(f"YADE not available: {exc}")
+    from yade_lab.engine.sandshear import run_sand_shear
+    card = load_card(CARD)
+    cache = str(tmp_path_factory.mktemp("sand-cache"))
+    out = {}
+    for name, mu_i in (("dense", 0.0), ("loose", 0.5)):
+        p = validate_params(exp.PARAMS, dict(TINY, generation_friction=mu_i))
+        out[name] = run_sand_shear(card, p, 5, cache_dir=cache)
+    return out
+
+
+@pytest.mark.yade
+def test_servo_holds_normal_stress(dense_and_loose):
+    for name, r in dense_and_loose.items():
+        c = r["checks"]
+        assert c["servo"]["ok"], (name, c["servo"])
+        sn = r["series"]["normal_stress"][1:] / 160e3
+        assert abs(np.mean(sn) - 1.0) < 0.02, (name, np.mean(sn))
+        assert c["normal_stress_held"]["ok"], (name, c["normal_stress_held"])
+        assert c["particles_contained"]["ok"] and c["force_balance"]["ok"]
+
+
+@pytest.mark.yade
+def test_denser_specimen_has_higher_peak(dense_and_loose):
+    d, lo = dense_and_loose["dense"], dense_and_loose["loose"]
+    assert d["info"]["particles"] == lo["info"]["particles"]  # the same generator and grains
+    assert d["info"]["void_ratio_at_shear_start"] < lo["info"]["void_ratio_at_shear_start"] - 0.02
+    peak_d = float(np.max(d["series"]["shear_stress"]))
+    peak_l = float(np.max(lo["series"]["shear_stress"]))
+    assert peak_d > peak_l, (peak_d, peak_l)
