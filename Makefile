@@ -84,3 +84,25 @@ discrepancy-demo:
 
 reliability:
 	$(PY) -m yade_lab.reliability
+
+# sand direct shear (seed 001, docs/sand.md)
+.PHONY: sand-shear sand-coarse-graining sand-sensitivity sand-micro sand-bench
+sand-shear:
+	$(LAB) run sand-shear --out $(if $(filter results/,$(OUT)),results/sand-shear$(if $(QUICKFLAG),-quick,),$(OUT)) --seed $(SEED) $(MATFLAG) $(SETFLAG) $(QUICKFLAG) $(JOBSFLAG)
+
+SCG_OUT := $(if $(filter results/,$(OUT)),results/sand-coarse-graining,$(OUT))
+sand-coarse-graining:
+	$(PY) scripts/sand_coarse_graining.py --out $(SCG_OUT) $(if $(SCALES),--scales $(SCALES),) $(if $(SEEDS),--seeds $(SEEDS),) $(if $(PRESSURES),--pressures $(PRESSURES),) $(if $(INERTIAL),--inertial-number $(INERTIAL),) $(JOBSFLAG)
+
+SSS_OUT := $(if $(filter results/,$(OUT)),results/sand-sensitivity$(if $(QUICKFLAG),-quick,),$(OUT))
+sand-sensitivity:
+	$(LAB) batch scripts/sand_sensitivity_friction.table --out $(SSS_OUT)/friction $(QUICKFLAG) $(JOBSFLAG)
+	$(LAB) batch scripts/sand_sensitivity_rolling.table --out $(SSS_OUT)/rolling $(QUICKFLAG) $(JOBSFLAG)
+	$(LAB) batch scripts/sand_sensitivity_damping.table --out $(SSS_OUT)/damping $(QUICKFLAG) $(JOBSFLAG)
+	$(PY) scripts/sand_sensitivity_report.py $(SSS_OUT)
+
+sand-micro:
+	$(LAB) run sand-shear --out $(if $(filter results/,$(OUT)),results/sand-micro$(if $(QUICKFLAG),-quick,),$(OUT)) --seed $(SEED) --set "normal_stress_kpa=160 snapshots=true $(SET)" $(MATFLAG) $(QUICKFLAG)
+
+sand-bench:
+	$(PY) scripts/sand_bench.py --out results/bench $(if $(X2),--x2-sample $(X2),)

@@ -520,8 +520,8 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
     d_max = float(diam.max())
     # ---- confinement with the card's modulus, generation friction, no rolling
     watch.start("confine")
-    box = SandBox(card, params, card["young_modulus"], params["generation_friction"],
-                  prep["surface_height_m"] + 2 * d_max, d_max)
+    highest = float(np.max(centres[:, 2] + radii))
+    box = SandBox(card, params, card["young_modulus"], params["generation_friction"], highest + 0.05 * d_max, d_max)
     box.d50 = d50
     box.add_spheres(centres, radii)
     dt = params["timestep_safety"] * rayleigh_timestep(float(radii.min()), rho, card["young_modulus"],
@@ -529,10 +529,12 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
     box.engines(dt, params["prepare_damping"], GRAVITY)
     v_max = shear_rate_for_inertial_number(params["prepare_inertial_number"], d50, rho, sigma) * geo["height"]
     gap = box.top_z() - prep["surface_height_m"]
-    if gap > 0:
+    it_approach = O.iter
+    if gap > 0:  # free travel down to the surface (mean top of the highest 2 % of the spheres)
         box.set_top_velocity(-v_max)
         O.run(max(1, int(gap / v_max / O.dt)), True)
     conv = _servo_until_settled(box, target_force, params, v_max, log)
+    conv["approach_steps"] = O.iter - it_approach - conv["steps"]
     h0 = box.top_z()
     vs = box.solid_volume()
     e0 = geo["area"] * h0 / vs - 1.0
@@ -544,6 +546,7 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
         if isinstance(e, Y.NewtonIntegrator):
             e.damping = card["damping"]
     v, L = shear_velocity(params, d50, rho)
+    v_max = max(v_max, v)  # the top plate must be able to follow a dilation as fast as the shear itself
     u_max = params["shear_displacement_mm"] * 1e-3
     chunk = int(params["servo_chunk"])
     total = int(math.ceil(u_max / v / O.dt))
@@ -598,7 +601,7 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
         check_finite("shear")
         k += 1
     wall = time.perf_counter() - t0
-    steps = {"generate": prep["steps"], "confine": conv["steps"], "shear": O.iter - it0}
+    steps = {"generate": prep["steps"], "confine": conv["steps"] + conv["approach_steps"], "shear": O.iter - it0}
     if snapshot_base:
         times["d"] = O.time
         micro["pos_end"] = box.positions()
