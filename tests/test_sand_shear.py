@@ -163,3 +163,30 @@ def test_denser_specimen_has_higher_peak(dense_and_loose):
     peak_d = float(np.max(d["series"]["shear_stress"]))
     peak_l = float(np.max(lo["series"]["shear_stress"]))
     assert peak_d > peak_l, (peak_d, peak_l)
+
+
+# ---- micromechanics post-processing on synthetic data (no YADE) -----------------------------------------
+def test_polar_distribution_and_shear_band_on_synthetic_data():
+    from yade_lab.post.sand_micro import orientation_distribution, shear_band
+    rng = np.random.default_rng(2)
+    th = rng.uniform(0, np.pi, 2000)
+    n = np.zeros((2000, 3))
+    n[:, 0], n[:, 2] = np.cos(th), np.sin(th)
+    fn = 1.0 + np.sin(th) ** 2  # vertical contacts carry twice the force of horizontal ones
+    c = np.zeros((2000, 13))
+    c[:, 6:9], c[:, 9] = n, fn
+    p = orientation_distribution(c)
+    assert p["major_force_direction_deg"] == pytest.approx(90.0, abs=5.0)
+    assert 1.6 < p["vertical_over_horizontal_mean_force"] < 2.0
+    # a strut at 20 deg: forces concentrated on that direction
+    c[:, 9] = np.exp(4 * np.cos(2 * (th - np.radians(20.0))))
+    assert orientation_distribution(c)["major_force_direction_deg"] == pytest.approx(20.0, abs=3.0)
+    # velocity profile: 1 below z = 10 mm, 0 above 14 mm, linear between: the 90-10 % band is 0.8 x 4 mm
+    z = rng.uniform(0, 0.024, 20000)
+    pos = np.zeros((20000, 3))
+    pos[:, 2] = z
+    vel = np.zeros((20000, 3))
+    vel[:, 0] = np.clip((0.014 - z) / 0.004, 0, 1) * 0.2
+    b = shear_band(pos, vel, 0.2, 1e-3, 0.024)
+    assert b["thickness_m"] == pytest.approx(3.2e-3, rel=0.1)
+    assert b["thickness_in_mean_diameters"] == pytest.approx(3.2, rel=0.1)
