@@ -1,8 +1,9 @@
 """Benchmark of the sand direct shear (seed 001) on this machine: ``make sand-bench`` -> results/bench/sand.json.
 
-1. The four times upscaled test at 160 kPa, run by the lab (one thread, default parameters: I = 2.5e-3), then
-   a bare YADE ``O.run`` of the same engines and lower-box motion on the same cached specimen in a fresh
-   process: ratio = lab particle-steps/s in shear / bare particle-steps/s.
+1. The four times upscaled test at 160 kPa, run by the lab (one thread, default parameters: I = 2.5e-3); the
+   scene at the start of its shear stage is saved (``$YADE_LAB_SAND_SAVE_SHEAR_START``) and a bare YADE
+   ``O.run`` continues it in a fresh process (same packing, contacts, engines, lower-box velocity; no servo,
+   no sampling): ratio = lab particle-steps/s over the whole shear stage / bare particle-steps/s.
 2. ``--x2-sample STEPS``: the bare loop on a twice upscaled specimen (generated with a fast one-layer
    settling under 100 g: a packing for timing only, not a test specimen), STEPS steps: the particle-steps/s
    at 8x the particles. (The full x2 test, ~8,300 spheres, costs ~30 core-minutes here: run it with
@@ -46,6 +47,17 @@ def bare(spec, cache, steps):
     raise RuntimeError(out.stderr[-3000:])
 
 
+def bare_from_state(state, steps):
+    code = ("import json,sys\nfrom yade_lab.engine.sandshear import bare_throughput_from_state\n"
+            "print('BARE'+json.dumps(bare_throughput_from_state(sys.argv[1], int(sys.argv[2]))))\n")
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=ROOT)
+    out = subprocess.run([PYTHON, "-c", code, state, str(steps)], capture_output=True, text=True, env=env, cwd=ROOT)
+    for line in out.stdout.splitlines():
+        if line.startswith("BARE"):
+            return json.loads(line[4:])
+    raise RuntimeError(out.stderr[-3000:])
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="results/bench")
@@ -55,12 +67,15 @@ def main(argv=None):
     work = tempfile.mkdtemp(prefix="bench-sand-")
     cache = os.path.join(work, "cache")
     spec = build_specs("sand-shear", sets={"upscale": 4.0, "normal_stress_kpa": 160.0})[0]
+    state = os.path.join(work, "x4-shear-start.yade")
+    os.environ["YADE_LAB_SAND_SAVE_SHEAR_START"] = state
     t0 = time.perf_counter()
     res = run_spec(spec, os.path.join(work, "x4"), cache_dir=cache)
     wall = time.perf_counter() - t0
+    del os.environ["YADE_LAB_SAND_SAVE_SHEAR_START"]
     p = res.provenance
     lab_pss = p["shear_particle_steps_per_s"]
-    b4 = bare(spec, cache, min(a.bare_steps, p["stage_steps"]["shear"]))
+    b4 = bare_from_state(state, min(a.bare_steps, p["stage_steps"]["shear"]))
     out = {"x4_160kpa": {"particles": p["particles"], "contacts_end": p["contacts_end"], "wall_time_s": wall,
                          "stage_wall_time_s": p["stage_wall_time_s"], "stage_steps": p["stage_steps"],
                          "dt_s": p["dt_s"], "lab_shear_particle_steps_per_s": lab_pss,

@@ -563,6 +563,9 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
     marks = {"a": (0.0, "pos_start"), "b": (window_u, "pos_start_window"), "c": (u_max - window_u, "pos_end_window")}
     times = {}
     box.set_lower_velocity(v)
+    state = os.environ.get("YADE_LAB_SAND_SAVE_SHEAR_START")
+    if state:  # benchmark plumbing (scripts/sand_bench.py): the exact scene the shear stage starts from
+        O.save(state)
     it0 = O.iter
     t0 = time.perf_counter()
     rows = []
@@ -699,3 +702,17 @@ def bare_shear_throughput(card, params, seed, cache_dir, steps) -> dict:
     wall = time.perf_counter() - t0
     return {"particles": len(box.sphere_ids), "steps": int(steps), "wall_time_s": wall,
             "particle_steps_per_s": len(box.sphere_ids) * steps / wall}
+
+
+def bare_throughput_from_state(path, steps) -> dict:
+    """Particle-steps/s of a bare ``O.run(steps)`` from a scene saved at the start of the lab's shear stage
+    (same packing, contacts, engines and lower-box velocity; no servo, no sampling, no Python between steps)."""
+    Y = load_yade()
+    O = Y.O
+    O.load(path)
+    n = sum(1 for b in O.bodies if isinstance(b.shape, Y.Sphere))
+    t0 = time.perf_counter()
+    O.run(int(steps), True)
+    wall = time.perf_counter() - t0
+    return {"particles": n, "steps": int(steps), "wall_time_s": wall, "particle_steps_per_s": n * steps / wall,
+            "contacts": int(O.interactions.countReal())}
