@@ -198,3 +198,16 @@ def params_for_condition(metadata: dict, source: str = "<measured>") -> dict:
     if normal <= 0:
         raise LabInputError(source, "normal_stress_kpa", f"must be > 0 kPa, got {normal:g}")
     return {"normal_stress_kpa": normal}
+
+
+#: regression (yade_lab.regression): quick tier = one small 160 kPa test (36 mm box, x4 grains, 3 mm of shear)
+REGRESSION = {
+    "quick": {"sets": {"box_scale": 0.6, "shear_displacement_mm": 3.0, "normal_stress_kpa": 160.0,
+                       "inertial_number": 1e-2, "normal_stress_max_error": 0.35}},
+    "full": {"sets": {}},
+    "series": ["all_checks_ok"],
+    "runs": ["peak_shear_stress_kpa", "residual_shear_stress_kpa", "void_ratio_at_shear_start",
+             "normal_displacement_end_mm", "checks_ok"],
+    "curves": {"x": "shear_displacement_mm", "y": ["shear_stress_kpa", "normal_displacement_mm"],
+               "at": [0.5, 1.0, 2.0, 2.9]},
+}
