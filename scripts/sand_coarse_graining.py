@@ -105,7 +105,11 @@ def main(argv=None):
                 "void_ratio_at_shear_start_mean": float(e0.mean()),
                 "checks_ok": [bool(r.summary.get("checks_ok")) for r in sel]}
             entry.setdefault("_curves", {})[p] = (tau, dz)
-        walls = [r.provenance.get("wall_time_s") for r in rs]
+        # per test including its specimen's generation (paid once per specimen, reused from the cache by the
+        # other pressures of a series: its recorded wall time is added back)
+        walls = [r.provenance.get("wall_time_s") + (r.provenance["preparation"].get("wall_time_s", 0.0)
+                                                      if r.provenance["preparation"].get("cached") else 0.0)
+                 for r in rs]
         steps = [sum(r.provenance["stage_steps"].values()) for r in rs]
         entry["cost"] = {"runs": len(rs), "particles": int(np.mean([r.provenance["particles"] for r in rs])),
                          "contacts_end": float(np.mean([r.provenance["contacts_end"] for r in rs])),
