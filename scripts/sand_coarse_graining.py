@@ -13,7 +13,7 @@ Parallel-gradation upscaling of the same card by each factor in ``--scales`` (ev
   relative to the unscaled test. Scales that were run are measured; the unscaled test (never run here) is
   EXTRAPOLATED from the finest scale run: particles from the sieve table (exact), steps x s (the time step
   follows the smallest radius; box, gravity and shear velocity do not change with s), the same particle-steps
-  per second and the same contacts per particle.
+  per second as the shear stage of the finest scale run and the same contacts per particle.
 """
 import argparse
 import glob
@@ -114,8 +114,8 @@ def main(argv=None):
         entry["cost"] = {"runs": len(rs), "particles": int(np.mean([r.provenance["particles"] for r in rs])),
                          "contacts_end": float(np.mean([r.provenance["contacts_end"] for r in rs])),
                          "wall_time_per_test_s": float(np.mean(walls)), "steps_per_test": float(np.mean(steps)),
-                         "particle_steps_per_s": float(np.mean([r.provenance["particles"] * st / w
-                                                                for r, st, w in zip(rs, steps, walls)])),
+                         "particle_steps_per_s": float(np.mean([r.provenance["shear_particle_steps_per_s"]
+                                                                for r in rs])),
                          "dt_s": float(np.mean([r.provenance["dt_s"] for r in rs])), "measured": True}
         out["scales"][f"{s:g}"] = entry
     if out["scales"]:
