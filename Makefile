@@ -42,7 +42,7 @@ rockfill-shear:
 	$(LAB) run rockfill-shear --out $(if $(filter results/,$(OUT)),results/rockfill-shear$(if $(QUICKFLAG),-quick,),$(OUT)) --seed $(SEED) $(MATFLAG) $(SETFLAG) $(QUICKFLAG) $(JOBSFLAG)
 
 bench:
-	$(LAB) bench --out results/bench $(QUICKFLAG)
+	$(LAB) bench --out results/bench $(QUICKFLAG) $(if $(WHICH),--which $(WHICH),)
 
 # calibration and sensitivity (docs/calibration.md): CASE=<case.yaml> OUT=<dir> [METHOD=oat|morris] [BUDGET=n]
 .PHONY: calibrate sensitivity

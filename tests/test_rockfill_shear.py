@@ -1,4 +1,5 @@
 """Rockfill direct shear (seed 000, section 3): overlap area, series summary, and a tiny YADE box."""
+import json
 import math
 import os
 
@@ -85,8 +86,10 @@ def tiny_runs(tmp_path_factory):
     cache = str(tmp_path_factory.mktemp("rockfill-cache"))
     card = load_card(CARD)
     params = validate_params(exp.PARAMS, TINY)
-    with_rr = exp.simulate(card, params, 7, cache_dir=cache)
+    # with checkpoints, as every lab run (run_spec passes a checkpoint directory): the reference of the resume test
+    with_rr = exp.simulate(card, params, 7, cache_dir=cache, checkpoint_dir=str(tmp_path_factory.mktemp("ck-ref")))
     without = exp.simulate(card.with_values(rolling_resistance=0.0), params, 7, cache_dir=cache)
+    with_rr["_cache"] = cache
     return with_rr, without
 
 
@@ -131,3 +134,39 @@ def test_rolling_resistance_raises_strength(tiny_runs):
     end_rr = np.mean(a["series"]["shear_stress"][-n // 4:])
     end_0 = np.mean(b["series"]["shear_stress"][-n // 4:])
     assert end_rr > end_0 * 1.05, (end_rr, end_0)
+
+
+@pytest.mark.yade
+def test_checkpoints_and_bitwise_resume(tiny_runs, tmp_path):
+    """Stopped at its 2nd checkpoint (half of the shear; the 1st is the compressed specimen), resumed: the
+    same curve as the uninterrupted run, bit for bit."""
+    from yade_lab.cards import load_card
+    from yade_lab.engine.directshear import run_direct_shear
+    from yade_lab.spec import validate_params
+    from yade_lab.experiments import rockfill_shear as exp
+    ref = tiny_runs[0]
+    card = load_card(CARD)
+    params = validate_params(exp.PARAMS, TINY)  # the reference's spec: checkpoints at 0 and half the shear
+    ck = tmp_path / "ck"
+    with pytest.raises(KeyboardInterrupt):
+        run_direct_shear(card, params, 7, cache_dir=ref["_cache"], checkpoint_dir=str(ck), stop_after=2)
+    meta = json.loads((ck / "checkpoint.json").read_text())
+    assert meta["stage"].startswith("shear") and 0 < meta["state"]["k"]
+    again = run_direct_shear(card, params, 7, cache_dir=ref["_cache"], checkpoint_dir=str(ck))
+    assert again["info"]["resumed_from_checkpoint"] == 1
+    assert ref["info"]["resumed_from_checkpoint"] == 0 and ref["info"]["checkpoints_saved"] == 2
+    for key in ("shear_stress", "normal_stress", "normal_displacement"):
+        assert np.array_equal(ref["series"][key], again["series"][key]), key  # one thread: bitwise
+    assert not ck.exists()  # removed once the run completed
+
+
+@pytest.mark.yade
+def test_oversize_time_step_refused(tmp_path):
+    from yade_lab.cards import load_card
+    from yade_lab.errors import RunFailed
+    from yade_lab.experiments import rockfill_shear as exp
+    from yade_lab.spec import validate_params
+    params = validate_params(exp.PARAMS, dict(TINY, timestep_safety=2.0))
+    with pytest.raises(RunFailed) as err:
+        exp.simulate(load_card(CARD), params, 7, cache_dir=str(tmp_path))
+    assert err.value.cause == "timestep_beyond_stable" and "timestep_safety" in str(err.value)

@@ -111,7 +111,7 @@ def specs_from_table(path, quick=False, experiment=None) -> list[RunSpec]:
     return specs
 
 
-def run_table(path, out, jobs=None, quick=False) -> int:
+def run_table(path, out, jobs=None, quick=False, resume="auto") -> int:
     from .lab import print_summary, run_series
     specs = specs_from_table(path, quick=quick)
     by_exp = {}
@@ -120,7 +120,7 @@ def run_table(path, out, jobs=None, quick=False) -> int:
     bad = 0
     for name, group in by_exp.items():
         target = out if len(by_exp) == 1 else os.path.join(out, name)
-        summary = run_series(group, target, jobs=jobs)
+        summary = run_series(group, target, jobs=jobs, resume=resume)
         print_summary(summary, target)
         bad += len(summary["failed"])
     return 0 if bad == 0 else 1

@@ -11,7 +11,7 @@ from .errors import LabError, LabInputError
 def _cmd_run(a):
     from .lab import build_specs, parse_sets, print_summary, run_series
     specs = build_specs(a.experiment, a.material, parse_sets(a.set), quick=a.quick, seed=a.seed)
-    summary = run_series(specs, a.out, jobs=a.jobs)
+    summary = run_series(specs, a.out, jobs=a.jobs, resume=a.resume)
     print_summary(summary, a.out)
     return 0 if not summary["failed"] else 1
 
@@ -25,7 +25,7 @@ def _cmd_post(a):
 
 def _cmd_batch(a):
     from .batch_table import run_table
-    return run_table(a.table, a.out, jobs=a.jobs, quick=a.quick)
+    return run_table(a.table, a.out, jobs=a.jobs, quick=a.quick, resume=a.resume)
 
 
 def _cmd_bench(a):
@@ -59,6 +59,19 @@ def _cmd_diagnose(a):
     return 0
 
 
+RESUME_HELP = ("without a flag, a run or batch into an OUT that already holds some of its runs keeps the "
+               "completed ones and continues killed ones from their last checkpoint")
+
+
+def _resume_flags(parser):
+    g = parser.add_mutually_exclusive_group()
+    g.add_argument("--resume", dest="resume", action="store_const", const="resume", default="auto",
+                   help="continue the interrupted runs in OUT from their checkpoints; refuses an OUT that holds "
+                        "none of these runs (" + RESUME_HELP + ")")
+    g.add_argument("--no-resume", dest="resume", action="store_const", const="fresh",
+                   help="discard the checkpoints in OUT: unfinished runs start again (completed runs are kept)")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="yade-lab", description="virtual geotechnical laboratory on YADE")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -70,6 +83,7 @@ def main(argv=None) -> int:
     r.add_argument("--quick", action="store_true", help="small specimen (about a minute)")
     r.add_argument("--seed", type=int, default=1)
     r.add_argument("--jobs", type=int, default=None, help="parallel jobs (default: cores)")
+    _resume_flags(r)
     r.set_defaults(func=_cmd_run)
     p = sub.add_parser("post", help="post-process contract CSV files or run files")
     p.add_argument("files", nargs="+")
@@ -80,6 +94,7 @@ def main(argv=None) -> int:
     b.add_argument("--out", required=True)
     b.add_argument("--jobs", type=int, default=None)
     b.add_argument("--quick", action="store_true")
+    _resume_flags(b)
     b.set_defaults(func=_cmd_batch)
     be = sub.add_parser("bench", help="benchmarks: lab against a bare YADE loop")
     be.add_argument("--out", default="results/bench")

@@ -89,11 +89,65 @@ def run_spec(spec: RunSpec, out_dir: str, cache_dir: str | None = None, log=None
     return res
 
 
+RESUME_MODES = ("auto", "resume", "fresh")
+
+
+def resume_state(out_dir, specs) -> dict:
+    """What ``out_dir`` holds of each spec: {run_id: 'completed' | 'checkpoint <stage>' | 'failed' |
+    'interrupted' | 'running' | None} (None: nothing of it there)."""
+    out = {}
+    for spec in specs:
+        if find_completed(out_dir, spec):
+            out[spec.run_id] = "completed"
+            continue
+        meta = os.path.join(out_dir, ".checkpoints", spec.run_id, "checkpoint.json")
+        try:
+            with open(meta) as fh:
+                out[spec.run_id] = "checkpoint " + str(json.load(fh).get("stage"))
+            continue
+        except (OSError, ValueError):
+            pass
+        path = os.path.join(out_dir, f"{label_of(spec)}-{spec.run_id}.h5")
+        try:
+            out[spec.run_id] = read_run(path, require_completed=False).status
+        except LabInputError:
+            out[spec.run_id] = None
+    return out
+
+
+def apply_resume_mode(specs, out_dir, mode="auto", log=print) -> dict:
+    """Prepare ``out_dir`` for a batch by resume mode (README, 'Resuming'); returns resume_state before.
+
+    - ``auto`` (default, no flag): completed runs are kept, runs with a checkpoint continue from it, the
+      rest run from the start;
+    - ``resume`` (``--resume``): the same, but ``out_dir`` must hold an earlier run of at least one of the
+      specs (else LabInputError: a mistyped OUT would silently start everything again);
+    - ``fresh`` (``--no-resume``): checkpoints of the specs are deleted, so incomplete runs start again from
+      their (cached) specimen; completed runs are kept.
+    """
+    import shutil
+    if mode not in RESUME_MODES:
+        raise LabInputError("<command line>", "resume", f"must be one of {', '.join(RESUME_MODES)}, got {mode!r}")
+    before = resume_state(out_dir, specs) if os.path.isdir(out_dir) else {s.run_id: None for s in specs}
+    if mode == "resume" and not any(before.values()):
+        raise LabInputError(out_dir, "--resume", "holds no earlier run of these specs to resume (drop --resume to "
+                                                 "start them)")
+    if mode == "fresh":
+        for spec in specs:
+            shutil.rmtree(os.path.join(out_dir, ".checkpoints", spec.run_id), ignore_errors=True)
+    if log and mode == "resume":
+        for spec in specs:
+            log(f"[resume] {label_of(spec)} ({spec.run_id}): {before[spec.run_id] or 'not started'}")
+    return before
+
+
 def run_batch(specs: list, out_dir: str, jobs: int | None = None, cache_dir: str | None = None,
-              prepare_first: bool = True, log=print, timeout_s: float | None = None) -> list[dict]:
-    """Run specs in parallel worker processes; returns one record per spec (status, path, cause)."""
+              prepare_first: bool = True, log=print, timeout_s: float | None = None, resume: str = "auto") -> list[dict]:
+    """Run specs in parallel worker processes; returns one record per spec (status, path, cause).
+    ``resume``: see ``apply_resume_mode`` (default 'auto': keep completed runs, continue checkpointed ones)."""
     jobs = jobs or int(os.environ.get("YADE_LAB_JOBS", os.cpu_count() or 1))
     cache_dir = cache_dir or default_cache_dir()
+    apply_resume_mode(specs, out_dir, resume, log=log)
     os.makedirs(out_dir, exist_ok=True)
     records = []
     todo = []

@@ -65,7 +65,7 @@ import time
 import numpy as np
 
 from . import load_yade, yade_version
-from .common import Stopwatch, check_finite, inertial_number, shear_rate_for_inertial_number
+from .common import Stopwatch, check_finite, check_timestep, inertial_number, shear_rate_for_inertial_number
 from .contact import interaction_loop, make_particle_material, particle_density, radius_of
 from ..errors import RunFailed
 from ..spec import canonical_json
@@ -88,7 +88,7 @@ def _prep_key(card, params, seed) -> str:
     mat = {k: card[k] for k in ("stiffness", "stiffness_ratio", "diameter", "wall_friction")}
     mat["density"] = _density(card, params)
     blob = canonical_json({"card": mat, "params": {k: params[k] for k in keys}, "seed": seed,
-                           "yade": yade_version(), "prep_version": 1})
+                           "yade": yade_version(), "prep_version": 2})
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -102,11 +102,20 @@ def _density(card, params):
     return particle_density(card, sf)
 
 
-def _timestep(card, rho, params):
+def _critical_timestep(card, rho):
+    """sqrt(m / k_max) of one sphere on its stiffest spring (s): the lab's stability scale."""
     r = radius_of(card)
-    k = card["stiffness"] * max(1.0, card["stiffness_ratio"])
     m = 4.0 / 3.0 * math.pi * r ** 3 * rho
-    return params["timestep_safety"] * math.sqrt(m / k)
+    return math.sqrt(m / (card["stiffness"] * max(1.0, card["stiffness_ratio"])))
+
+
+def _timestep(card, rho, params):
+    """timestep_safety x the critical step; refused beyond it (RunFailed timestep_beyond_stable) unless
+    ``allow_unstable_timestep`` (fault injection)."""
+    dt = params["timestep_safety"] * _critical_timestep(card, rho)
+    if not params.get("allow_unstable_timestep", False):
+        check_timestep(dt, _critical_timestep(card, rho), "sqrt(m / k) of one sphere on its stiffest contact spring")
+    return dt
 
 
 class ShearBox:
@@ -155,6 +164,25 @@ class ShearBox:
         self.first_sphere = len(O.bodies)
         self.upper_half = self.upper + self.collar + [self.top]
         self.lower_half = self.lower + [self.bottom]
+
+    def ids(self) -> dict:
+        """Body ids of the boundary and the spheres (stored in checkpoints)."""
+        return {"bottom": self.bottom, "lower": self.lower, "upper": self.upper, "collar": self.collar,
+                "top": self.top, "first_sphere": self.first_sphere, "spheres": [self.sphere_ids[0], len(self.sphere_ids)]}
+
+    @classmethod
+    def from_ids(cls, card, params, ids) -> "ShearBox":
+        """The box of a scene loaded from a checkpoint (no bodies created)."""
+        box = cls.__new__(cls)
+        box.geo, box.card, box.r = box_geometry(params), card, radius_of(card)
+        box.bottom, box.lower, box.upper, box.collar, box.top = (ids["bottom"], list(ids["lower"]), list(ids["upper"]),
+                                                                 list(ids["collar"]), ids["top"])
+        box.first_sphere = ids["first_sphere"]
+        first, count = ids["spheres"]
+        box.sphere_ids = list(range(first, first + count))
+        box.upper_half = box.upper + box.collar + [box.top]
+        box.lower_half = box.lower + [box.bottom]
+        return box
 
     # --- scene ----------------------------------------------------------------------------------
     def add_spheres(self, centres):
@@ -266,24 +294,33 @@ def _deposit(card, params, seed, rho, log):
     box.add_spheres(centres)
     box.engines(card.with_values(rolling_resistance=0.0, bond_strength=0.0), params["prepare_damping"],
                 _timestep(card, rho, params))
-    t_fall = math.sqrt(2 * h_cloud / GRAVITY)
-    min_steps = int(1.5 * t_fall / O.dt)
+    m = 4.0 / 3.0 * math.pi * r ** 3 * rho
+    pe0 = m * GRAVITY * float(centres[:, 2].sum())
     budget = int(params["servo_step_budget"])
-    chunk = 500
+    ratio_tol = params["deposition_kinetic_ratio"]
+    chunk = 250
     while True:
         O.run(chunk, True)
         check_finite("deposit")
         ub = Y.utils.unbalancedForce()
-        if O.iter >= min_steps and ub < params["deposition_unbalanced"]:
+        ke = Y.utils.kineticEnergy()
+        released = pe0 - m * GRAVITY * float(box.sphere_positions()[:, 2].sum())
+        ratio = ke / released if released > 0 else float("inf")
+        # landed: the cloud has dissipated all but ratio_tol of the potential energy it released by falling
+        if ratio < ratio_tol and ub < params["deposition_unbalanced"]:
             break
         if O.iter > budget:
-            raise RunFailed("deposition_not_settled", f"unbalanced force {ub:.3g} after {O.iter} steps of "
-                                                      "deposition: raise servo_step_budget or prepare_damping")
-        if log and O.iter % 5000 == 0:
-            log(f"  deposit: step {O.iter}, unbalanced {ub:.3f}, surface {box.pile_height():.3f} m")
+            raise RunFailed("deposition_not_settled", f"kinetic energy {ratio:.3g} of the released potential energy "
+                                                      f"(bound {ratio_tol:g}), unbalanced force {ub:.3g} after "
+                                                      f"{O.iter} steps of deposition: raise servo_step_budget or "
+                                                      "prepare_damping")
+        if log and O.iter % 2500 == 0:
+            log(f"  deposit: step {O.iter}, kinetic / released energy {ratio:.2e}, unbalanced {ub:.3f}, "
+                f"surface {box.pile_height():.3f} m")
     pos = box.sphere_positions()
     height = box.pile_height()
     info = {"particles": n, "steps": O.iter, "unbalanced_force": float(ub), "surface_height_m": height,
+            "kinetic_over_released_energy": ratio, "released_potential_energy_J": released,
             "porosity": 1.0 - box.solid_volume() / (geo["area"] * height), "cloud_height_m": h_cloud,
             "escaped": box.escaped()}
     if info["escaped"]:
@@ -318,11 +355,15 @@ def prepare(card, params, seed, cache_dir, log=None):
 
 
 def _servo_stage(box, target, params, v_max, log, stage="compress"):
-    """Top-disk servo until stress, displacement and unbalanced force have all settled."""
+    """Top-disk servo until stress, displacement and unbalanced force have all settled.
+
+    Rate servo: the disk's velocity for the next chunk is ``-v_max * e`` with e = the relative force error
+    clipped to [-1, 1], so the compression runs at the inertial-number bound while far from the target and
+    slows down in proportion to the error near it (a loose deposit jams suddenly: a velocity scaled by the
+    stiffness of the disk's few first contacts overshot to 5 x sigma_n at full size)."""
     Y = load_yade()
     O = Y.O
     chunk = int(params["servo_chunk"])
-    gain = params["servo_gain"]
     tol = params["servo_tolerance"]
     window = int(params["settle_window"])
     dz_tol = params["settle_displacement"] * 2 * box.r
@@ -330,7 +371,8 @@ def _servo_stage(box, target, params, v_max, log, stage="compress"):
     start = O.iter
     hist = []  # (iter, top z)
     while True:
-        box.set_top_velocity(box.servo_velocity(target, chunk, gain, v_max, params["servo_integral"]))
+        e = (target - box.normal_stress()) / target
+        box.set_top_velocity(-v_max * float(np.clip(e, -1.0, 1.0)))
         O.run(chunk, True)
         check_finite(stage)
         s = box.normal_stress()
@@ -342,6 +384,7 @@ def _servo_stage(box, target, params, v_max, log, stage="compress"):
         moved = abs(z - hist[0][1]) if O.iter - start >= window else float("inf")
         ub = Y.utils.unbalancedForce()
         if err < tol and moved < dz_tol and ub < params["unbalanced_tolerance"]:
+            box.set_top_velocity(0.0)
             return {"steps": O.iter - start, "stress_error": err, "stress_kpa": s / 1e3, "target_kpa": target / 1e3,
                     "top_disk_movement_over_window_m": moved, "unbalanced_force": ub}
         if O.iter - start > budget:
@@ -349,88 +392,130 @@ def _servo_stage(box, target, params, v_max, log, stage="compress"):
                             f"{stage}: normal stress error {err:.3g} (tolerance {tol}), top disk moved {moved:.3g} m "
                             f"over {window} steps (tolerance {dz_tol:.3g}), unbalanced force {ub:.3g} after "
                             f"{O.iter - start} steps: raise servo_step_budget or the tolerances")
-        if log and (O.iter - start) % (chunk * 100) == 0:
+        if log and (O.iter - start) % (chunk * 25) == 0:
             log(f"  {stage}: step {O.iter - start}, sigma_n {s / 1e3:.2f} kPa, error {err:.3f}, "
                 f"moved {moved:.2e} m, unbalanced {ub:.3f}")
 
 
-def run_direct_shear(card, params, seed, cache_dir=None, log=None) -> dict:
-    """One direct shear test. Returns {'series', 'units', 'checks', 'info'} (SI)."""
-    from ..post.shear import circle_overlap_area
-    Y = load_yade()
-    O = Y.O
-    watch = Stopwatch()
-    watch.start("deposit")
-    centres, prep = prepare(card, params, seed, cache_dir, log)
-    rho = prep["density"]
+def _build_compression_scene(card, params, centres, rho):
     r = radius_of(card)
-    d = 2 * r
-    sigma = params["normal_stress_kpa"] * 1e3
-    watch.start("compress")
     box = ShearBox(card, params, rho, collar_top=float(centres[:, 2].max() + 2 * r))
     box.add_spheres(centres)
     box.engines(card, params["prepare_damping"], _timestep(card, rho, params))
-    geo = box.geo
-    rate_prep = shear_rate_for_inertial_number(params["prepare_inertial_number"], d, rho, sigma)
-    v_max = rate_prep * geo["height"]
-    # first bring the top disk down onto the specimen surface at v_max (no servo needed in free flight)
-    surface = prep["surface_height_m"] + 0.5 * r
-    if box.top_z() > surface:
-        box.set_top_velocity(-v_max)
-        O.run(max(1, int((box.top_z() - surface) / v_max / O.dt)), True)
-    conv = _servo_stage(box, sigma, params, v_max, log)
-    steps = {"deposit": prep["steps"], "compress": conv["steps"]}
-    h0 = box.top_z()
-    porosity = 1.0 - box.solid_volume() / (geo["area"] * h0)
-    upper_vol_frac = box.solid_volume() / (geo["area"] * h0)
-    overburden = (1 - porosity) * rho * GRAVITY * max(h0 - geo["lower_height"], 0.0)
+    return box
+
+
+def run_direct_shear(card, params, seed, cache_dir=None, log=None, checkpoint_dir=None, stop_after=None) -> dict:
+    """One direct shear test. Returns {'series', 'units', 'checks', 'info'} (SI).
+
+    With ``checkpoint_dir`` the run saves its state (scene + loop state, uncompressed ``O.save``) when the
+    compression has converged (the start of shear) and then at every ``checkpoint_every`` share of the
+    shear; a run that finds a checkpoint of the same test there resumes from it (a kill before the first
+    checkpoint repeats the compression from the cached deposited specimen). Both an uninterrupted and a
+    resumed run continue from the saved file itself, so on one thread they are bitwise identical.
+    ``stop_after`` (tests only) raises KeyboardInterrupt after that many checkpoints, standing for a kill.
+    """
+    from ..post.shear import circle_overlap_area
+    from .triaxial import Checkpointer
+    Y = load_yade()
+    O = Y.O
+    watch = Stopwatch()
+    ckpt = Checkpointer(checkpoint_dir, card, params, seed, stop_after)
+    state = ckpt.load()
+    r = radius_of(card)
+    d = 2 * r
+    sigma = params["normal_stress_kpa"] * 1e3
+    if state is None:
+        watch.start("deposit")
+        centres, prep = prepare(card, params, seed, cache_dir, log)
+        rho = prep["density"]
+        watch.start("compress")
+        box = _build_compression_scene(card, params, centres, rho)
+        geo = box.geo
+        rate_prep = shear_rate_for_inertial_number(params["prepare_inertial_number"], d, rho, sigma)
+        v_max = rate_prep * geo["height"]
+        # first bring the top disk down onto the specimen surface at v_max (no servo needed in free flight)
+        surface = prep["surface_height_m"] + 0.5 * r
+        if box.top_z() > surface:
+            box.set_top_velocity(-v_max)
+            O.run(max(1, int((box.top_z() - surface) / v_max / O.dt)), True)
+        conv = _servo_stage(box, sigma, params, v_max, log)
+        h0 = box.top_z()
+        porosity = 1.0 - box.solid_volume() / (geo["area"] * h0)
+        overburden = (1 - porosity) * rho * GRAVITY * max(h0 - geo["lower_height"], 0.0)
+        [e for e in O.engines if isinstance(e, Y.NewtonIntegrator)][0].damping = card["damping"]
+        L = params["shear_band_thickness"] * d
+        rate = shear_rate_for_inertial_number(params["inertial_number"], d, rho, sigma)
+        v = rate * L
+        x0 = float(O.bodies[box.bottom].state.pos[0])
+        box.set_lower_velocity(v)
+        state = {"prep": prep, "conv": conv, "h0": h0, "porosity": porosity, "overburden": overburden,
+                 "v": v, "L": L, "v_max": v_max, "x0": x0, "it0": O.iter, "k": 0, "rows": [], "v_integral": 0.0,
+                 "ids": box.ids(), "stage_steps": {"deposit": prep["steps"], "compress": conv["steps"]},
+                 "shear_wall": 0.0, "resumed": 0, "compress_wall": watch.stages.get("compress")}
+        resumed = False
+    else:
+        box = ShearBox.from_ids(card, params, state["ids"])
+        state["resumed"] += 1
+        resumed = True
+        if log:
+            log(f"  resumed from checkpoint at shear step {O.iter - state['it0']}")
     # ---- shear
     watch.start("shear")
-    [e for e in O.engines if isinstance(e, Y.NewtonIntegrator)][0].damping = card["damping"]
-    L = params["shear_band_thickness"] * d
-    rate = shear_rate_for_inertial_number(params["inertial_number"], d, rho, sigma)
-    v = rate * L
+    prep, conv, rho = state["prep"], state["conv"], state["prep"]["density"]
+    geo = box.geo
+    v, L, v_max, x0, h0, it0, rows = state["v"], state["L"], state["v_max"], state["x0"], state["h0"], \
+        state["it0"], state["rows"]
+    box.v_integral = state["v_integral"]
     D = geo["diameter"]
     u_max = params["shear_strain_max"] * D
     total = int(math.ceil(u_max / v / O.dt))
     n_rec = int(params["records"])
     chunk = int(params["servo_chunk"])
     per_rec = max(1, int(round(total / n_rec / chunk)))  # servo chunks per record
-    x0 = float(O.bodies[box.bottom].state.pos[0])
-    box.set_lower_velocity(v)
-    it0 = O.iter
+    n_ckpt = int(round(1.0 / params["checkpoint_every"])) if checkpoint_dir else 0
+    ckpt_chunks = max(1, int(math.ceil(total / chunk / max(1, n_ckpt))))  # servo chunks between checkpoints
     t0 = time.perf_counter()
-    rows = []
-    k = 0
+    k = state["k"]
     while True:
-        u = float(O.bodies[box.bottom].state.pos[0]) - x0
-        if k % per_rec == 0 or u >= u_max - 1e-12:
-            fu = box.force(box.upper_half)
-            fl = box.force(box.lower_half)
-            area = circle_overlap_area(D, u)
-            sn = box.normal_stress()
-            rows.append({"shear_displacement": u, "shear_strain": u / D, "overlap_area": area,
-                         "shear_force_upper": float(fu[0]), "shear_force_lower": float(-fl[0]),
-                         "shear_stress": float(fu[0]) / area, "shear_stress_lower": float(-fl[0]) / area,
-                         "normal_stress": sn, "normal_displacement": box.top_z() - h0,
-                         "unbalanced_force": float(Y.utils.unbalancedForce()),
-                         "coordination": float(Y.utils.avgNumInteractions(skipFree=False)),
-                         "inertial_number": inertial_number(v / L, d, rho, max(sn, 1.0)),
-                         "step": float(O.iter - it0), "time": float((O.iter - it0) * O.dt)})
-            if log and len(rows) % 20 == 0:
-                log(f"  shear: strain {u / D:.4f}, tau {rows[-1]['shear_stress'] / 1e3:.2f} kPa, "
-                    f"sigma_n {sn / 1e3:.2f} kPa")
-        if u >= u_max - 1e-12:
-            break
-        n = min(chunk, max(1, int(math.ceil((u_max - u) / v / O.dt))))
-        box.set_top_velocity(box.servo_velocity(sigma, n, params["servo_gain"], v_max, params["servo_integral"]))
+        if resumed:
+            # the checkpoint was saved after this chunk's record and servo update: only the chunk is left to run
+            n, resumed = state["n"], False
+        else:
+            u = float(O.bodies[box.bottom].state.pos[0]) - x0
+            if k % per_rec == 0 or u >= u_max - 1e-12:
+                fu = box.force(box.upper_half)
+                fl = box.force(box.lower_half)
+                area = float(circle_overlap_area(D, u))
+                sn = box.normal_stress()
+                rows.append({"shear_displacement": u, "shear_strain": u / D, "overlap_area": area,
+                             "shear_force_upper": float(fu[0]), "shear_force_lower": float(-fl[0]),
+                             "shear_stress": float(fu[0]) / area, "shear_stress_lower": float(-fl[0]) / area,
+                             "normal_stress": sn, "normal_displacement": box.top_z() - h0,
+                             "unbalanced_force": float(Y.utils.unbalancedForce()),
+                             "coordination": float(Y.utils.avgNumInteractions(skipFree=False)),
+                             "inertial_number": inertial_number(v / L, d, rho, max(sn, 1.0)),
+                             "step": float(O.iter - it0), "time": float((O.iter - it0) * O.dt)})
+                if log and len(rows) % 20 == 0:
+                    log(f"  shear: strain {u / D:.4f}, tau {rows[-1]['shear_stress'] / 1e3:.2f} kPa, "
+                        f"sigma_n {sn / 1e3:.2f} kPa")
+            if u >= u_max - 1e-12:
+                break
+            n = min(chunk, max(1, int(math.ceil((u_max - u) / v / O.dt))))
+            box.set_top_velocity(box.servo_velocity(sigma, n, params["servo_gain"], v_max, params["servo_integral"]))
+            if n_ckpt and k % ckpt_chunks == 0:
+                # the first one (k = 0) is the compressed specimen at the start of shear
+                state.update(k=k, n=n, v_integral=box.v_integral,
+                             shear_wall=state["shear_wall"] + time.perf_counter() - t0)
+                ckpt.save(state, "compressed" if k == 0 else f"shear {u / D:.4f}")
+                t0 = time.perf_counter()
         O.run(n, True)
         check_finite("shear")
         k += 1
     box.set_lower_velocity(0.0)
     box.set_top_velocity(0.0)
-    wall = time.perf_counter() - t0
-    steps["shear"] = O.iter - it0
+    wall = state["shear_wall"] + time.perf_counter() - t0
+    steps = dict(state["stage_steps"], shear=O.iter - it0)
     watch.stop()
     escaped = box.escaped()
     series = {key: np.array([row[key] for row in rows]) for key in rows[0]}
@@ -440,14 +525,58 @@ def run_direct_shear(card, params, seed, cache_dir=None, log=None) -> dict:
              "normal_displacement": "m", "unbalanced_force": "-", "coordination": "-", "inertial_number": "-",
              "step": "-", "time": "s"}
     n_sph = len(box.sphere_ids)
-    info = {"preparation": prep, "particles": n_sph, "porosity_at_shear_start": porosity,
+    stages = dict(watch.stages)
+    if state.get("compress_wall") is not None:
+        stages["compress"] = state["compress_wall"]
+    stages["shear"] = wall
+    info = {"preparation": prep, "particles": n_sph, "porosity_at_shear_start": state["porosity"],
             "specimen_height_at_shear_start_m": h0, "box": geo, "density": rho, "dt_s": O.dt,
+            "critical_timestep_s": _critical_timestep(card, rho),
             "shear_velocity_m_per_s": v, "shear_rate_per_s": v / L, "shear_rate_length_scale_m": L,
             "servo_max_velocity_m_per_s": v_max, "compression": conv, "stage_steps": steps,
-            "stage_wall_time_s": watch.stages, "overburden_at_shear_plane_kpa": overburden / 1e3,
-            "solid_fraction_at_shear_start": upper_vol_frac,
-            "shear_particle_steps_per_s": n_sph * steps["shear"] / max(wall, 1e-9)}
+            "stage_wall_time_s": stages, "overburden_at_shear_plane_kpa": state["overburden"] / 1e3,
+            "solid_fraction_at_shear_start": 1.0 - state["porosity"],
+            "shear_particle_steps_per_s": n_sph * steps["shear"] / max(wall, 1e-9),
+            "resumed_from_checkpoint": state["resumed"], "checkpoints_saved": ckpt.count}
+    ckpt.clear()
     return {"series": series, "units": units, "checks": checks, "info": info}
+
+
+def expected_shear_steps(card, params) -> int:
+    """Steps of the shear stage (no YADE needed): 5 % of D at the inertial-number velocity."""
+    rho = _density(card, params)
+    d = 2 * radius_of(card)
+    v = shear_rate_for_inertial_number(params["inertial_number"], d, rho, params["normal_stress_kpa"] * 1e3) \
+        * params["shear_band_thickness"] * d
+    return int(math.ceil(params["shear_strain_max"] * box_geometry(params)["diameter"] / v
+                         / _timestep(card, rho, params)))
+
+
+def bare_shear_throughput(card, params, seed, cache_dir, steps: int) -> dict:
+    """A bare YADE loop on the lab's deposited specimen with the same engines and shear boundary: the
+    compression (as the lab does it), then one ``O.run(steps, True)`` with the lower half moving and the
+    top disk at rest (no lab code in or between steps). Returns particle-steps per second."""
+    Y = load_yade()
+    O = Y.O
+    centres, prep = prepare(card, params, seed, cache_dir)
+    rho = prep["density"]
+    d = 2 * radius_of(card)
+    sigma = params["normal_stress_kpa"] * 1e3
+    box = _build_compression_scene(card, params, centres, rho)
+    v_max = shear_rate_for_inertial_number(params["prepare_inertial_number"], d, rho, sigma) * box.geo["height"]
+    surface = prep["surface_height_m"] + 0.5 * radius_of(card)
+    if box.top_z() > surface:
+        box.set_top_velocity(-v_max)
+        O.run(max(1, int((box.top_z() - surface) / v_max / O.dt)), True)
+    _servo_stage(box, sigma, params, v_max, None)
+    [e for e in O.engines if isinstance(e, Y.NewtonIntegrator)][0].damping = card["damping"]
+    rate = shear_rate_for_inertial_number(params["inertial_number"], d, rho, sigma)
+    box.set_lower_velocity(rate * params["shear_band_thickness"] * d)
+    n = len(box.sphere_ids)
+    t0 = time.perf_counter()
+    O.run(int(steps), True)
+    wall = time.perf_counter() - t0
+    return {"particles": n, "steps": int(steps), "wall_time_s": wall, "particle_steps_per_s": n * steps / wall}
 
 
 def _checks(series, params, conv, escaped) -> dict:

@@ -49,9 +49,12 @@ PARAMS = {
                                              "diameters", minimum=1e-6, maximum=1.0),
     "unbalanced_tolerance": Param(0.02, "-", "unbalanced force ratio for equilibrium at the end of compression",
                                   minimum=1e-6, maximum=1.0),
-    "deposition_unbalanced": Param(0.05, "-", "unbalanced force ratio ending the gravity deposition (the "
-                                              "compression that follows settles the specimen further)",
-                                   minimum=1e-6, maximum=1.0),
+    "deposition_kinetic_ratio": Param(1e-3, "-", "gravity deposition ends when the kinetic energy is below this "
+                                                 "share of the potential energy the cloud released by falling (the "
+                                                 "compression that follows settles the specimen)",
+                                      minimum=1e-9, maximum=1.0),
+    "deposition_unbalanced": Param(1.0, "-", "optional second bound ending the deposition: unbalanced force ratio "
+                                             "(1 = not used)", minimum=1e-6, maximum=1.0),
     "quasi_static_unbalanced": Param(0.1, "-", "median unbalanced force above which a shear is flagged not "
                                                "quasi-static", minimum=1e-6, maximum=10.0),
     "servo_step_budget": Param(400000, "-", "step budget per stage (deposition, compression)", minimum=100,
@@ -62,6 +65,11 @@ PARAMS = {
                                            "resistance): the specimen does not depend on the card's friction",
                                  minimum=0.0, maximum=100.0),
     "timestep_safety": Param(0.3, "-", "time step as a fraction of sqrt(m / k_max)", minimum=0.01, maximum=1.0),
+    "checkpoint_every": Param(0.5, "-", "share of the shear between checkpoints (resume after a kill; one more "
+                                        "at the start of shear); each costs one uncompressed save and reload",
+                              minimum=0.01, maximum=1.0),
+    "allow_unstable_timestep": Param(False, "-", "fault injection only: run even with timestep_safety > 1",
+                                     kind="bool"),
     "prepare_damping": Param(0.3, "-", "local damping during deposition and compression only (a numerical "
                                        "device to reach equilibrium; shear uses the card's damping)",
                              minimum=0.0, maximum=0.99),
@@ -72,7 +80,8 @@ QUICK = {"box_scale": 0.5, "n_particles": 1040, "records": 60}
 #: test parameters that determine the deposited specimen (the rest vary within a series)
 PREPARATION_KEYS = ("n_particles", "reference_particles", "box_diameter", "upper_height", "lower_height",
                     "box_scale", "cloud_solid_fraction", "deposition_friction", "timestep_safety",
-                    "prepare_damping", "deposition_unbalanced", "servo_step_budget")
+                    "prepare_damping", "deposition_unbalanced", "deposition_kinetic_ratio", "servo_step_budget",
+                    "allow_unstable_timestep")
 
 SERIES = [{"normal_stress_kpa": 50.0}, {"normal_stress_kpa": 75.0}, {"normal_stress_kpa": 100.0}]
 #: Table 4: shear strength (kPa) at 5 % shear strain
@@ -86,9 +95,9 @@ def label(params) -> str:
     return f"shear-{params['normal_stress_kpa']:g}kpa" + (f"-{tag}" if tag else "")
 
 
-def simulate(card, params, seed, cache_dir=None, log=None):
+def simulate(card, params, seed, cache_dir=None, log=None, checkpoint_dir=None):
     from ..engine.directshear import run_direct_shear
-    return run_direct_shear(card, params, seed, cache_dir=cache_dir, log=log)
+    return run_direct_shear(card, params, seed, cache_dir=cache_dir, log=log, checkpoint_dir=checkpoint_dir)
 
 
 def prepare(card, params, seed, cache_dir=None, log=None):
