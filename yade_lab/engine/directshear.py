@@ -22,25 +22,27 @@ Stages (each recorded with its steps and wall time):
 1. ``deposit``: ``n_particles`` spheres of the card's diameter in a seeded random cloud
    (``makeCloud``, solid fraction ``cloud_solid_fraction``) inside the rings and collar fall under
    gravity onto the bottom disk, with friction ``deposition_friction``, no rolling resistance and
-   local damping ``prepare_damping``, until the unbalanced force is below ``deposition_unbalanced``
-   (after at least 1.5 x the free-fall time of the cloud).
+   local damping ``prepare_damping``, until the cloud has landed: kinetic energy below
+   ``deposition_kinetic_ratio`` x the potential energy released by the fall (and, optionally, the
+   unbalanced force below ``deposition_unbalanced``). The compression that follows settles the pile
+   (its end criteria are strict); velocities are not kept.
    Only the sphere positions are kept (cached on disk as ``.npz`` keyed by everything that
    determines them), so one deposited specimen serves every card with the same stiffness, density
    and diameter: friction and rolling-resistance runs compare the same specimen.
 2. ``compress``: the scene is built again from the positions with the card's material (contacts
-   start with zero shear force) and the top disk is lowered by a proportional servo to the normal
-   stress sigma_n. Servo (Python between chunks of ``servo_chunk`` steps, never inside YADE's
-   step loop): the disk's velocity for the next chunk is
-   ``v = -servo_gain * (F_target - F) / (K_c * chunk * dt)``, K_c = the sum of kn of the disk's
-   contacts (an upper bound of the specimen's stiffness, so the servo under-corrects and is stable),
-   plus an integral term (``servo_integral``) so that a steady contraction or dilation in shear is
-   followed without a lagging stress error, capped at ``v_max = rate * H`` with the rate from ``prepare_inertial_number``. Converged when
+   start with zero shear force) and the top disk is lowered onto the pile at ``v_max``, then servoed to
+   the normal stress sigma_n by a rate servo (Python between chunks of ``servo_chunk`` steps, never
+   inside YADE's step loop): ``v = -v_max * clip((F_target - F) / F_target, -1, 1)``, v_max = rate * H
+   with the rate from ``prepare_inertial_number``. Converged when
    (a) the normal stress is within ``servo_tolerance`` of sigma_n, (b) the top disk moved less
    than ``settle_displacement`` x d over the last ``settle_window`` steps (vertical displacement
    stopped), (c) the unbalanced force is below ``unbalanced_tolerance``; all three at once, within
    ``servo_step_budget`` steps (else ``RunFailed('servo_not_converged')``).
 3. ``shear``: the lower ring and the bottom disk move at v along +x to ``shear_strain_max`` x D
-   (5 % = 30 mm) while the servo keeps sigma_n on the top disk. v = rate * L with the rate from
+   (5 % = 30 mm) while a PI servo keeps sigma_n on the top disk: velocity for the next chunk
+   ``-servo_gain * (F_target - F) / (K_c * chunk * dt)`` (K_c = sum of kn of the disk's contacts, an
+   upper bound of the specimen's stiffness, so it under-corrects and is stable) plus ``servo_integral``
+   x the accumulated proportional part (follows a steady dilation without a lagging error). v = rate * L with the rate from
    ``inertial_number`` (I = rate d sqrt(rho / sigma_n)) and the length scale L = the shear band
    thickness ``shear_band_thickness`` x d (10 d by default): the band, not the box, carries the
    shear strain rate that sets the inertial number.
@@ -430,6 +432,7 @@ def run_direct_shear(card, params, seed, cache_dir=None, log=None, checkpoint_di
         centres, prep = prepare(card, params, seed, cache_dir, log)
         rho = prep["density"]
         watch.start("compress")
+        t_compress = time.perf_counter()
         box = _build_compression_scene(card, params, centres, rho)
         geo = box.geo
         rate_prep = shear_rate_for_inertial_number(params["prepare_inertial_number"], d, rho, sigma)
@@ -452,7 +455,8 @@ def run_direct_shear(card, params, seed, cache_dir=None, log=None, checkpoint_di
         state = {"prep": prep, "conv": conv, "h0": h0, "porosity": porosity, "overburden": overburden,
                  "v": v, "L": L, "v_max": v_max, "x0": x0, "it0": O.iter, "k": 0, "rows": [], "v_integral": 0.0,
                  "ids": box.ids(), "stage_steps": {"deposit": prep["steps"], "compress": conv["steps"]},
-                 "shear_wall": 0.0, "resumed": 0, "compress_wall": watch.stages.get("compress")}
+                 "shear_wall": 0.0, "resumed": 0, "compress_wall": time.perf_counter() - t_compress,
+                 "deposit_wall": prep.get("wall_time_s") if not prep.get("cached") else 0.0}
         resumed = False
     else:
         box = ShearBox.from_ids(card, params, state["ids"])

@@ -61,8 +61,11 @@ PARAMS = {
                                kind="int"),
     "cloud_solid_fraction": Param(0.25, "-", "solid fraction of the random cloud before deposition",
                                   minimum=0.01, maximum=0.5),
-    "deposition_friction": Param(1.0, "-", "inter-particle friction during gravity deposition (no rolling "
-                                           "resistance): the specimen does not depend on the card's friction",
+    "deposition_friction": Param(0.1, "-", "inter-particle friction during gravity deposition (no rolling "
+                                           "resistance): the specimen does not depend on the card's friction; 0.1 "
+                                           "packs the paper's 8,317 spheres into about its 600 x 420 mm box "
+                                           "(porosity 0.427) once compressed (1.0: 0.52 deposited, creeping for "
+                                           "thousands of steps under the top disk)",
                                  minimum=0.0, maximum=100.0),
     "timestep_safety": Param(0.3, "-", "time step as a fraction of sqrt(m / k_max)", minimum=0.01, maximum=1.0),
     "checkpoint_every": Param(0.5, "-", "share of the shear between checkpoints (resume after a kill; one more "
