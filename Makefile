@@ -83,4 +83,4 @@ discrepancy-demo:
 	$(PY) -m yade_lab.diagnosis.demo --out $(if $(filter results/,$(OUT)),results/discrepancy-demo,$(OUT)) $(if $(filter 1 yes true,$(REGENERATE)),--regenerate,)
 
 reliability:
-	$(PY) -m yade_lab.reliability
+	$(PY) -m yade_lab.reliability $(if $(filter rockfill-shear,$(ONLY)),--only rockfill-shear,)

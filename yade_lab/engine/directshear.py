@@ -532,6 +532,7 @@ def run_direct_shear(card, params, seed, cache_dir=None, log=None, checkpoint_di
     stages = dict(watch.stages)
     if state.get("compress_wall") is not None:
         stages["compress"] = state["compress_wall"]
+    stages.setdefault("deposit", state.get("deposit_wall"))  # resumed: the stages before the checkpoint
     stages["shear"] = wall
     info = {"preparation": prep, "particles": n_sph, "porosity_at_shear_start": state["porosity"],
             "specimen_height_at_shear_start_m": h0, "box": geo, "density": rho, "dt_s": O.dt,

@@ -67,7 +67,9 @@ PARAMS = {
                                            "(porosity 0.427) once compressed (1.0: 0.52 deposited, creeping for "
                                            "thousands of steps under the top disk)",
                                  minimum=0.0, maximum=100.0),
-    "timestep_safety": Param(0.3, "-", "time step as a fraction of sqrt(m / k_max)", minimum=0.01, maximum=1.0),
+    "timestep_safety": Param(0.3, "-", "time step as a fraction of sqrt(m / k_max) (kept at 0.3 = 0.61 x YADE's "
+                                       "PWaveTimeStep for ks = kn with rotations; not raised for speed); above 1 "
+                                       "the run stops with cause timestep_beyond_stable", minimum=0.01, maximum=10.0),
     "checkpoint_every": Param(0.5, "-", "share of the shear between checkpoints (resume after a kill; one more "
                                         "at the start of shear); each costs one uncompressed save and reload",
                               minimum=0.01, maximum=1.0),
