@@ -141,6 +141,11 @@ def bench_rockfill(out_dir, quick=False) -> dict:
             r["stage_steps"] = rr.provenance.get("stage_steps")
             r["porosity_at_shear_start"] = rr.provenance.get("porosity_at_shear_start")
         prep = res.provenance["preparation"] if res else {}
+        # the series itself is the paper-size result (make rockfill-shear runs the same specs): keep it
+        keep = os.path.join(out_dir, "rockfill-shear-series")
+        shutil.rmtree(keep, ignore_errors=True)
+        shutil.copytree(os.path.join(work, "series"), keep,
+                        ignore=shutil.ignore_patterns(".checkpoints", ".specs", "*.log"))
         return {"benchmark": "rockfill-shear series (deposit once; compress + shear to 5 % at 50, 75, 100 kPa)",
                 "quick": quick, "particles": res.provenance["particles"] if res else None,
                 "series_wall_time_s": series_wall, "series_target_s": 600.0, "jobs": 2, "runs": runs,
@@ -156,6 +161,7 @@ def bench_rockfill(out_dir, quick=False) -> dict:
                                "target": 0.9},
                 "yade_version": res.provenance["yade_version"] if res else None,
                 "lab_version": res.provenance["lab_version"] if res else None,
+                "series_output": keep,
                 "command": "make bench [WHICH=rockfill-shear]" + (" QUICK=1" if quick else "")}
     finally:
         shutil.rmtree(work, ignore_errors=True)

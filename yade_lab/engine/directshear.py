@@ -31,9 +31,10 @@ Stages (each recorded with its steps and wall time):
    and diameter: friction and rolling-resistance runs compare the same specimen.
 2. ``compress``: the scene is built again from the positions with the card's material (contacts
    start with zero shear force) and the top disk is lowered onto the pile at ``v_max``, then servoed to
-   the normal stress sigma_n by a rate servo (Python between chunks of ``servo_chunk`` steps, never
-   inside YADE's step loop): ``v = -v_max * clip((F_target - F) / F_target, -1, 1)``, v_max = rate * H
-   with the rate from ``prepare_inertial_number``. Converged when
+   the normal stress sigma_n (Python between chunks of ``servo_chunk`` steps, never inside YADE's step
+   loop): ``v = -servo_gain * (F_target - F) / (K_c * chunk * dt)``, K_c = the sum of kn of the disk's
+   contacts, within ``COMPRESSION_BAND`` of the target (default 0: not used), and
+   ``v = -v_max * (F_target - F) / F_target`` outside it, v_max = rate * H with the rate from ``prepare_inertial_number``. Converged when
    (a) the normal stress is within ``servo_tolerance`` of sigma_n, (b) the top disk moved less
    than ``settle_displacement`` x d over the last ``settle_window`` steps (vertical displacement
    stopped), (c) the unbalanced force is below ``unbalanced_tolerance``; all three at once, within
@@ -73,6 +74,10 @@ from ..errors import RunFailed
 from ..spec import canonical_json
 
 GRAVITY = 9.81
+#: relative force error below which the compression servo turns stiffness-scaled. 0 = the rate law throughout:
+#: with 0.03 the full-size 50 kPa compression had its stress error bounce back to 6 % at 3,500 steps as the
+#: pile crept away from the quiet servo; the rate law reached 0.1 % at 6,500 steps (both measured, seed 1)
+COMPRESSION_BAND = 0.0
 SEGMENTS = 48  # facets around a ring (flat facets: effective radius D/2 cos(pi/48) = 0.998 D/2)
 
 
@@ -248,6 +253,23 @@ class ShearBox:
         for i in self.lower_half:
             O.bodies[i].state.vel = (vx, 0, 0)
 
+    def compression_velocity(self, e, target_pa, chunk_steps, gain, v_max) -> float:
+        """Top disk velocity (m/s, + up) in compression for the relative force error ``e`` (> 0: too little):
+        ``-v_max * e`` (clipped to v_max) while |e| > COMPRESSION_BAND, and within the band the proportional
+        velocity removing ``gain`` of the force error per chunk against the stiffness of the disk's contacts
+        (capped at v_max |e|). Far from the target the rate law loads at the inertial-number bound without
+        overshoot (velocity scaled by the stiffness of the disk's few first contacts overshot to 5 x sigma_n
+        on a loose pile at full size; scaled by the many contacts of a dense pile it loaded 15 times slower);
+        near it the stiffness-scaled law is quiet (v_max x e would dither the disk by ~9 mm/s at 1 % stress
+        noise, vibrating the pile)."""
+        O = load_yade().O
+        cap = v_max * min(1.0, abs(e))
+        k = self.top_stiffness()
+        if abs(e) > COMPRESSION_BAND or k <= 0:
+            return -cap if e > 0 else cap
+        vp = -gain * e * target_pa * self.geo["area"] / (k * chunk_steps * O.dt)
+        return float(np.clip(vp, -cap, cap))
+
     def servo_velocity(self, target_pa, chunk_steps, gain, v_max, integral=0.0) -> float:
         """Top disk velocity (m/s, + up): proportional part removing ``gain`` of the force error in one chunk
         against the disk's contact stiffness, plus an integral part (``integral`` x the proportional part
@@ -298,6 +320,7 @@ def _deposit(card, params, seed, rho, log):
                 _timestep(card, rho, params))
     m = 4.0 / 3.0 * math.pi * r ** 3 * rho
     pe0 = m * GRAVITY * float(centres[:, 2].sum())
+    lift = n * m * GRAVITY * r  # energy scale: every sphere lifted by one radius
     budget = int(params["servo_step_budget"])
     ratio_tol = params["deposition_kinetic_ratio"]
     chunk = 250
@@ -308,6 +331,12 @@ def _deposit(card, params, seed, rho, log):
         ke = Y.utils.kineticEnergy()
         released = pe0 - m * GRAVITY * float(box.sphere_positions()[:, 2].sum())
         ratio = ke / released if released > 0 else float("inf")
+        if ke > max(released, 0.0) + 0.01 * lift:
+            # gravity is the only source of energy (damping and friction only dissipate): more kinetic energy
+            # than the fall released is created by the integrator itself
+            raise RunFailed("numerical_instability",
+                            f"kinetic energy {ke:.3g} J exceeds the {max(released, 0.0):.3g} J of potential energy "
+                            f"released by the fall during deposit at step {O.iter}: reduce timestep_safety")
         # landed: the cloud has dissipated all but ratio_tol of the potential energy it released by falling
         if ratio < ratio_tol and ub < params["deposition_unbalanced"]:
             break
@@ -359,10 +388,8 @@ def prepare(card, params, seed, cache_dir, log=None):
 def _servo_stage(box, target, params, v_max, log, stage="compress"):
     """Top-disk servo until stress, displacement and unbalanced force have all settled.
 
-    Rate servo: the disk's velocity for the next chunk is ``-v_max * e`` with e = the relative force error
-    clipped to [-1, 1], so the compression runs at the inertial-number bound while far from the target and
-    slows down in proportion to the error near it (a loose deposit jams suddenly: a velocity scaled by the
-    stiffness of the disk's few first contacts overshot to 5 x sigma_n at full size)."""
+    Servo: ``ShearBox.compression_velocity`` (the stiffness-scaled proportional velocity, never faster than
+    ``v_max`` x the relative error)."""
     Y = load_yade()
     O = Y.O
     chunk = int(params["servo_chunk"])
@@ -372,11 +399,12 @@ def _servo_stage(box, target, params, v_max, log, stage="compress"):
     budget = int(params["servo_step_budget"])
     start = O.iter
     hist = []  # (iter, top z)
+    gain = params["servo_gain"]
     while True:
         e = (target - box.normal_stress()) / target
-        box.set_top_velocity(-v_max * float(np.clip(e, -1.0, 1.0)))
+        box.set_top_velocity(box.compression_velocity(e, target, chunk, gain, v_max))
         O.run(chunk, True)
-        check_finite(stage)
+        check_finite(stage, energy_scale=target * box.geo["area"] * box.geo["height"])
         s = box.normal_stress()
         z = box.top_z()
         hist.append((O.iter, z))
@@ -514,7 +542,7 @@ def run_direct_shear(card, params, seed, cache_dir=None, log=None, checkpoint_di
                 ckpt.save(state, "compressed" if k == 0 else f"shear {u / D:.4f}")
                 t0 = time.perf_counter()
         O.run(n, True)
-        check_finite("shear")
+        check_finite("shear", quasi_static=True, energy_scale=sigma * geo["area"] * geo["height"])
         k += 1
     box.set_lower_velocity(0.0)
     box.set_top_velocity(0.0)
