@@ -62,10 +62,10 @@ PARAMS = {
     "cloud_solid_fraction": Param(0.25, "-", "solid fraction of the random cloud before deposition",
                                   minimum=0.01, maximum=0.5),
     "deposition_friction": Param(0.1, "-", "inter-particle friction during gravity deposition (no rolling "
-                                           "resistance): the specimen does not depend on the card's friction; 0.1 "
-                                           "packs the paper's 8,317 spheres into about its 600 x 420 mm box "
-                                           "(porosity 0.427) once compressed (1.0: 0.52 deposited, creeping for "
-                                           "thousands of steps under the top disk)",
+                                           "resistance): the specimen does not depend on the card's friction; with "
+                                           "0.1 the paper's 8,317 spheres fill its 600 x 420 mm box (porosity "
+                                           "0.427) to 0.43 m once compressed (measured porosity 0.439-0.446 at "
+                                           "100-50 kPa; 1.0: 0.52 deposited)",
                                  minimum=0.0, maximum=100.0),
     "timestep_safety": Param(0.3, "-", "time step as a fraction of sqrt(m / k_max) (kept at 0.3 = 0.61 x YADE's "
                                        "PWaveTimeStep for ks = kn with rotations; not raised for speed); above 1 "
