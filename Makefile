@@ -42,7 +42,7 @@ rockfill-shear:
 	$(LAB) run rockfill-shear --out $(if $(filter results/,$(OUT)),results/rockfill-shear$(if $(QUICKFLAG),-quick,),$(OUT)) --seed $(SEED) $(MATFLAG) $(SETFLAG) $(QUICKFLAG) $(JOBSFLAG)
 
 bench:
-	$(LAB) bench --out results/bench $(QUICKFLAG)
+	$(LAB) bench --out results/bench $(QUICKFLAG) $(if $(WHICH),--which $(WHICH),)
 
 # calibration and sensitivity (docs/calibration.md): CASE=<case.yaml> OUT=<dir> [METHOD=oat|morris] [BUDGET=n]
 .PHONY: calibrate sensitivity
@@ -83,7 +83,7 @@ discrepancy-demo:
 	$(PY) -m yade_lab.diagnosis.demo --out $(if $(filter results/,$(OUT)),results/discrepancy-demo,$(OUT)) $(if $(filter 1 yes true,$(REGENERATE)),--regenerate,)
 
 reliability:
-	$(PY) -m yade_lab.reliability
+	$(PY) -m yade_lab.reliability $(if $(filter rockfill-shear,$(ONLY)),--only rockfill-shear,)
 
 # the hidden-effect proofs of the discrepancy workflow on YADE (tests/test_diagnosis_yade.py, ~7 min each on
 # one core; not part of make test): hidden bonds -> bond_cohesion, hidden rolling resistance ->
