@@ -1,6 +1,7 @@
 """Experiment series: card + overrides -> specs -> parallel runs -> CSV, post-processing, summary.json."""
 from __future__ import annotations
 
+import inspect
 import os
 import time
 
@@ -34,7 +35,8 @@ def build_specs(experiment: str, card_path: str | None = None, sets: dict | None
     base = dict(exp.QUICK) if quick else {}
     base.update(sets)
     series_keys = {k for item in exp.SERIES for k in item}
-    runs = series if series is not None else ([{}] if series_keys & set(sets) else exp.SERIES)
+    default_series = getattr(exp, "QUICK_SERIES", exp.SERIES) if quick else exp.SERIES
+    runs = series if series is not None else ([{}] if series_keys & set(sets) else default_series)
     specs = []
     for item in runs:
         given = dict(base)
@@ -62,7 +64,11 @@ def run_series(specs: list[RunSpec], out: str, jobs: int | None = None, log=prin
                      "wall_time_s": res.provenance.get("wall_time_s"),
                      "particles": res.provenance.get("particles")})
     post = post_cli.main(csvs, os.path.join(out, "post")) if csvs else {}
-    summary = {"experiment": exp.NAME, "runs": runs, "series": exp.series_summary(post) if post else {},
+    series = {}
+    if post:  # an experiment's series_summary may also draw its own plots into post/
+        wants_out = "out" in inspect.signature(exp.series_summary).parameters
+        series = exp.series_summary(post, out=os.path.join(out, "post")) if wants_out else exp.series_summary(post)
+    summary = {"experiment": exp.NAME, "runs": runs, "series": series,
                "failed": [r for r in records if r["status"] != "completed"],
                "all_checks_ok": all(r["summary"].get("checks_ok") for r in runs) and bool(runs),
                "wall_time_s": time.perf_counter() - t0, "post": "post/post.json" if post else None}

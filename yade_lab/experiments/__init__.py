@@ -8,6 +8,7 @@ from ..errors import LabInputError
 EXPERIMENTS = {
     "clay-triaxial": "yade_lab.experiments.clay_triaxial",
     "rockfill-shear": "yade_lab.experiments.rockfill_shear",
+    "true-triaxial": "yade_lab.experiments.true_triaxial",
 }
 
 
