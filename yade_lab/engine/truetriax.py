@@ -386,7 +386,8 @@ def servo_hydrostatic(pressure, params, stage, max_rate, k, radius, density, log
                       params["servo_tau_steps"], params["goal_period"], k, radius, density)
     servo.install()
     start = O.iter
-    tol, ub_tol = params["servo_tolerance"], params["unbalanced_tolerance"]
+    tol = params["servo_tolerance"]
+    ub_tol = params["prepare_unbalanced"] if stage == "prepare" else params["unbalanced_tolerance"]
     budget = int(params["servo_step_budget"])
     while True:
         O.run(CHUNK, True)

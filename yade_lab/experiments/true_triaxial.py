@@ -28,14 +28,14 @@ PARAMS = {
     "specimen": Param("periodic", "-", "periodic cell (PeriTriaxController); the walled box is not built",
                       kind="str", choices=("periodic",)),
     "n_particles": Param(8927, "-", "number of particles (paper: 8,927)", minimum=20, maximum=2_000_000, kind="int"),
-    "cloud_solid_fraction": Param(0.3, "-", "solid fraction of the initial random cloud", minimum=0.01, maximum=0.5),
+    "cloud_solid_fraction": Param(0.33, "-", "solid fraction of the initial random cloud", minimum=0.01, maximum=0.5),
     "prepare_kpa": Param(200.0, "kPa", "stress of the frictionless isotropic compression (the specimen's density "
                                        "is set here, as in the paper)", minimum=1.0, maximum=1e6),
     "major_strain_max": Param(0.10, "-", "major principal (log) strain at the end of shear", minimum=1e-4,
                               maximum=0.5),
     "inertial_number": Param(1e-3, "-", "target inertial number of the shear (rate = I / (d_mean sqrt(rho / p)))",
                              minimum=1e-6, maximum=0.1),
-    "prepare_inertial_number": Param(1e-2, "-", "inertial number bounding the servo's strain rate in "
+    "prepare_inertial_number": Param(2e-2, "-", "inertial number bounding the servo's strain rate in "
                                                  "preparation and hydrostatic loading", minimum=1e-6, maximum=0.5),
     "stress_axes_rate_factor": Param(5.0, "-", "largest strain rate of the two stress-controlled axes, in "
                                                "units of the axis-1 rate", minimum=1.0, maximum=100.0),
@@ -46,7 +46,11 @@ PARAMS = {
     "records": Param(100, "-", "number of samples of the shear curve", minimum=5, maximum=100000, kind="int"),
     "servo_tolerance": Param(0.01, "-", "relative stress error accepted by the hydrostatic servo", minimum=1e-5,
                              maximum=0.5),
-    "unbalanced_tolerance": Param(0.01, "-", "unbalanced force ratio for equilibrium", minimum=1e-6, maximum=1.0),
+    "unbalanced_tolerance": Param(0.01, "-", "unbalanced force ratio for equilibrium after hydrostatic loading",
+                                  minimum=1e-6, maximum=1.0),
+    "prepare_unbalanced": Param(0.05, "-", "unbalanced force ratio ending the frictionless compression (a frictionless "
+                                           "packing settles slowly; hydrostatic loading with friction follows)",
+                                minimum=1e-6, maximum=1.0),
     "servo_step_budget": Param(400000, "-", "step budget per servo stage", minimum=100, kind="int"),
     "p_tolerance": Param(0.04, "-", "largest relative deviation of p from its target during shear (check)",
                          minimum=1e-4, maximum=1.0),
@@ -57,7 +61,7 @@ PARAMS = {
     "quasi_static_unbalanced": Param(0.1, "-", "median unbalanced force above which a shear is flagged not "
                                                "quasi-static", minimum=1e-6, maximum=10.0),
     "timestep_safety": Param(0.3, "-", "time step as a fraction of sqrt(m_min / k_max)", minimum=0.01, maximum=1.0),
-    "prepare_damping": Param(0.3, "-", "local damping during preparation and hydrostatic loading only",
+    "prepare_damping": Param(0.5, "-", "local damping during preparation and hydrostatic loading only",
                              minimum=0.0, maximum=0.99),
     "crushing": Param(False, "-", "particle crushing: a sphere whose mean stress exceeds its strength splits into "
                                   "two fragments of half its volume (docs/true-triaxial.md)", kind="bool"),
@@ -82,7 +86,7 @@ PARAMS = {
 QUICK = {"n_particles": 600, "records": 50, "major_strain_max": 0.06, "inertial_number": 2e-3}
 #: test parameters that determine the prepared specimen hydrostatically loaded to p (the rest vary in a series)
 PREPARATION_KEYS = ("specimen", "n_particles", "cloud_solid_fraction", "prepare_kpa", "prepare_inertial_number",
-                    "servo_tolerance", "unbalanced_tolerance", "servo_step_budget", "timestep_safety",
+                    "servo_tolerance", "unbalanced_tolerance", "prepare_unbalanced", "servo_step_budget", "timestep_safety",
                     "prepare_damping", "servo_tau_steps", "goal_period", "mean_stress_kpa", "crushing", "crush_min_diameter")
 #: the frictionless specimen itself does not depend on p
 BASE_PREPARATION_KEYS = tuple(k for k in PREPARATION_KEYS if k != "mean_stress_kpa")
@@ -210,10 +214,15 @@ def to_curve(result):
     meta = {"experiment": NAME, "mean_stress_kpa": p["mean_stress_kpa"], "b": p["b"],
             "source": "simulated by yade-lab", "run_id": result.run_id, "seed": result.spec.seed,
             "strain_measure": "logarithmic, compression positive"}
+    prep = result.provenance.get("preparation", {})
+    for plane, v in (prep.get("fabric_frictionless") or {}).items():
+        meta[f"fabric_alpha_{plane.lower()}"] = v["alpha"]
+    if prep.get("void_ratio_frictionless") is not None:
+        meta["void_ratio_prepared"] = prep["void_ratio_frictionless"]
+    meta["void_ratio_at_shear_start"] = float(s["void_ratio"][0])
     cols = {"major_strain": s["strain_1"], "q_kpa": s["q"] / 1e3, "p_kpa": s["p"] / 1e3,
             "volumetric_strain": s["volumetric_strain"], "strain_2": s["strain_2"], "strain_3": s["strain_3"],
-            "sigma_1_kpa": s["sigma_1"] / 1e3, "sigma_2_kpa": s["sigma_2"] / 1e3, "sigma_3_kpa": s["sigma_3"] / 1e3,
-            "b_measured": s["b_measured"]}
+            "sigma_1_kpa": s["sigma_1"] / 1e3, "sigma_2_kpa": s["sigma_2"] / 1e3, "sigma_3_kpa": s["sigma_3"] / 1e3}
     return Curve(kind=KIND, metadata=meta, columns=cols, source="")
 
 
