@@ -84,3 +84,14 @@ discrepancy-demo:
 
 reliability:
 	$(PY) -m yade_lab.reliability
+
+# true-triaxial (seed 002, docs/true-triaxial.md): the 30-test p x b sweep as a yade-batch table; QUICK=1 a small
+# cell at 2.4 MPa with b = 0 and 1 (about a minute)
+.PHONY: true-triaxial
+TT_OUT = $(if $(filter results/,$(OUT)),results/true-triaxial$(if $(QUICKFLAG),-quick,),$(OUT))
+true-triaxial:
+ifeq ($(QUICKFLAG),)
+	$(LAB) batch scripts/true-triaxial-sweep.table --out $(TT_OUT) $(JOBSFLAG)
+else
+	$(LAB) run true-triaxial --out $(TT_OUT) --seed $(SEED) $(MATFLAG) $(SETFLAG) --quick $(JOBSFLAG)
+endif

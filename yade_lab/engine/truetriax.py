@@ -413,7 +413,7 @@ def start_shear(params, rate, p, b, k, radius, density):
         s2, s3 = stress_path_goals(float(sig[0]), p, b)
         return (0.0, s2, s3)
     servo = CellServo((False, True, True), goals, params["stress_axes_rate_factor"] * rate,
-                      params["servo_tau_steps"], params["goal_period"], k, radius, density, strain_rate=rate,
+                      params["shear_tau_steps"], params["goal_period"], k, radius, density, strain_rate=rate,
                       feed_forward=path_feed_forward(rate, b))
     servo.install()
     return servo

@@ -41,6 +41,8 @@ PARAMS = {
                                                "units of the axis-1 rate", minimum=1.0, maximum=100.0),
     "servo_tau_steps": Param(100.0, "-", "time constant of the cell servo in time steps (longer than the wave "
                                          "transit time across the cell)", minimum=5.0, maximum=1e6),
+    "shear_tau_steps": Param(25.0, "-", "time constant of the cell servo during shear, in time steps", minimum=5.0,
+                             maximum=1e6),
     "goal_period": Param(5, "-", "steps between updates of the stress goals from the measured sigma_1 (also the "
                                  "controller's stress update period)", minimum=1, maximum=1000, kind="int"),
     "records": Param(100, "-", "number of samples of the shear curve", minimum=5, maximum=100000, kind="int"),
