@@ -8,12 +8,15 @@ process; ratio = lab particle-steps/s (whole shear stage incl. sampling) / bare 
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
 import time
+
+import numpy as np
 
 from .fileio import atomic_write_json
 from .runner import PYTHON, REPO_ROOT
@@ -72,7 +75,136 @@ def bench_clay(out_dir, quick=False) -> dict:
         shutil.rmtree(work, ignore_errors=True)
 
 
-BENCHES = {"clay": bench_clay}
+def _tt_bare(spec, cache_dir, steps) -> subprocess.Popen:
+    code = (
+        "import json,sys\n"
+        "from yade_lab.spec import RunSpec\nfrom yade_lab.cards import validate_card\n"
+        "from yade_lab.engine.truetriax import bare_shear_throughput\n"
+        "s=RunSpec.from_json(sys.argv[1])\n"
+        "r=bare_shear_throughput(validate_card(s.material), s.params, s.seed, sys.argv[2], int(sys.argv[3]))\n"
+        "print('BARE'+json.dumps(r))\n")
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=REPO_ROOT)
+    return subprocess.Popen([PYTHON, "-c", code, spec.to_json(), cache_dir, str(steps)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env, cwd=REPO_ROOT)
+
+
+def _tt_result(proc) -> dict:
+    out, err = proc.communicate()
+    for line in out.splitlines():
+        if line.startswith("BARE"):
+            return json.loads(line[4:])
+    raise RuntimeError(f"bare loop failed: {err[-2000:]}")
+
+
+TT_BENCH_SETS = {"mean_stress_kpa": 2400.0, "b": 0.5}
+
+
+def _tt_spec(quick):
+    from .lab import build_specs
+    return build_specs("true-triaxial", sets=dict(TT_BENCH_SETS), quick=quick)[0]
+
+
+def _tt_cache(out_dir):
+    return os.environ.get("YADE_LAB_BENCH_CACHE", os.path.join(os.path.abspath(out_dir), ".cache-true-triaxial"))
+
+
+def sweep_extrapolation(single: dict, parallel_efficiency: float = 1.0, jobs: int = 2) -> dict:
+    """Wall time (s) of the 30-test sweep on ``jobs`` cores from one measured test at p_ref: the shear steps scale
+    as 1 / rate ~ p^-1/2 (rate from the inertial number), the per-step cost does not depend on p or b; the
+    frictionless specimen is built once, the hydrostatic loading once per p; jobs run ``jobs`` at a time,
+    each at ``parallel_efficiency`` of the single-job speed."""
+    from .experiments.true_triaxial import B_VALUES, MEAN_STRESSES_KPA
+    p_ref = single["mean_stress_kpa"]
+    shear = single["shear_wall_time_s"] / parallel_efficiency
+    tests = sum(shear * math.sqrt(p_ref / p) for p in MEAN_STRESSES_KPA for _ in B_VALUES)
+    hydro = len(MEAN_STRESSES_KPA) * single["hydrostatic_wall_time_s"] / parallel_efficiency
+    base = single["prepare_wall_time_s"]
+    overhead = single["test_overhead_s"] * len(MEAN_STRESSES_KPA) * len(B_VALUES)
+    total = base + hydro / jobs + (tests + overhead) / jobs
+    return {"tests": len(MEAN_STRESSES_KPA) * len(B_VALUES), "jobs": jobs, "parallel_efficiency": parallel_efficiency,
+            "frictionless_preparation_s": base, "hydrostatic_loading_s_total": hydro, "shear_s_total": tests,
+            "per_test_overhead_s_total": overhead, "sweep_wall_time_s": total, "sweep_wall_time_min": total / 60.0,
+            "target_min": 45.0, "method": "shear steps ~ p^-1/2 from the measured test at p_ref; "
+                                           "the frictionless specimen once, the hydrostatic loading once per p"}
+
+
+def bench_true_triaxial(out_dir, quick=False) -> dict:
+    """One full-size test (8,927 spheres, p = 2.4 MPa, b = 0.5): wall times of every stage, lab/bare throughput
+    ratio in shear, and the extrapolated 30-test sweep on 2 cores (parallel efficiency from
+    results/bench/true-triaxial-parallel.json when measured, else 1)."""
+    from .results import read_run
+    from .runner import run_batch
+    cache = _tt_cache(out_dir)
+    work = tempfile.mkdtemp(prefix="bench-tt-", dir=out_dir)
+    try:
+        spec = _tt_spec(quick)
+        t0 = time.perf_counter()
+        recs = run_batch([spec], work, jobs=1, cache_dir=cache, log=None)
+        wall = time.perf_counter() - t0
+        if recs[0]["status"] != "completed":
+            raise RuntimeError(f"bench run failed: {recs[0].get('cause')}")
+        res = read_run(recs[0]["path"])
+        prov = res.provenance
+        prep = prov["preparation"]
+        steps = int(prov["stage_steps"]["shear"])
+        lab_rate = float(prov["shear_particle_steps_per_s"])
+        bare_steps = min(steps, 3000)
+        bare = _tt_result(_tt_bare(spec, cache, bare_steps))
+        single = {"mean_stress_kpa": spec.params["mean_stress_kpa"], "b": spec.params["b"],
+                  "particles": prov["particles"], "shear_steps": steps, "dt_s": prov["dt_s"],
+                  "prepare_steps": prep["prepare"]["steps"], "hydrostatic_steps": prep["hydrostatic"]["steps"],
+                  "prepare_wall_time_s": prep["prepare"]["wall_time_s"],
+                  "hydrostatic_wall_time_s": prep["hydrostatic"]["wall_time_s"],
+                  "shear_wall_time_s": prov["shear_wall_time_s"], "run_wall_time_s": prov["wall_time_s"],
+                  "batch_wall_time_s": wall,
+                  "test_overhead_s": max(0.0, prov["wall_time_s"] - prov["shear_wall_time_s"]
+                                         - (0.0 if prep.get("cached") else 0.0)),
+                  "void_ratio_prepared": prep["void_ratio_frictionless"], "fabric_prepared": prep["fabric_frictionless"],
+                  "void_ratio_at_shear_start": prov["void_ratio_at_shear_start"], "summary": res.summary,
+                  "checks_ok": res.summary.get("checks_ok"), "stress_path": res.checks["stress_path"]}
+        eff = 1.0
+        par_path = os.path.join(out_dir, "true-triaxial-parallel.json")
+        if os.path.exists(par_path):
+            with open(par_path) as fh:
+                eff = float(json.load(fh)["parallel_efficiency"])
+        return {"benchmark": "true-triaxial: one test at the paper's size (p 2.4 MPa, b 0.5), spheres",
+                "quick": quick, "single_test": single,
+                "ratio_test": {"shear_steps": steps, "lab_particle_steps_per_s": lab_rate,
+                               "bare_steps": bare_steps, "bare_particle_steps_per_s": bare["particle_steps_per_s"],
+                               "lab_over_bare": lab_rate / bare["particle_steps_per_s"], "target": 0.9,
+                               "bare": "same specimen and engines, cell velocity gradient fixed, no servo PyRunner"},
+                "sweep_extrapolation": sweep_extrapolation(single, eff),
+                "yade_version": prov["yade_version"], "lab_version": prov["lab_version"],
+                "command": "cpuslot bin/yade-lab bench --only true-triaxial" + (" --quick" if quick else "")}
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def bench_true_triaxial_parallel(out_dir, quick=False, steps=1000) -> dict:
+    """Parallel efficiency on 2 cores: two bare loops on the cached bench specimen at once, against one alone.
+    Needs both cores (``cpuslot -n 2``); updates the sweep extrapolation in results/bench/true-triaxial.json."""
+    cache = _tt_cache(out_dir)
+    spec = _tt_spec(quick)
+    single = _tt_result(_tt_bare(spec, cache, steps))
+    procs = [_tt_bare(spec, cache, steps) for _ in range(2)]
+    both = [_tt_result(p) for p in procs]
+    eff = float(np.mean([b["particle_steps_per_s"] for b in both]) / single["particle_steps_per_s"])
+    out = {"benchmark": "true-triaxial: two single-thread jobs at once against one", "steps": steps,
+           "single_particle_steps_per_s": single["particle_steps_per_s"],
+           "parallel_particle_steps_per_s": [b["particle_steps_per_s"] for b in both], "parallel_efficiency": eff,
+           "command": "cpuslot -n 2 bin/yade-lab bench --only true-triaxial-parallel"}
+    tt_path = os.path.join(out_dir, "true-triaxial.json")
+    if os.path.exists(tt_path):
+        with open(tt_path) as fh:
+            tt = json.load(fh)
+        tt["sweep_extrapolation"] = sweep_extrapolation(tt["single_test"], eff)
+        atomic_write_json(tt_path, tt)
+        out["sweep_extrapolation"] = tt["sweep_extrapolation"]
+    return out
+
+
+BENCHES = {"clay": bench_clay, "true-triaxial": bench_true_triaxial,
+           "true-triaxial-parallel": bench_true_triaxial_parallel}
 
 
 def main(out_dir="results/bench", quick=False, which="all") -> int:

@@ -31,9 +31,9 @@ PARAMS = {
     "cloud_solid_fraction": Param(0.33, "-", "solid fraction of the initial random cloud", minimum=0.01, maximum=0.5),
     "prepare_kpa": Param(200.0, "kPa", "stress of the frictionless isotropic compression (the specimen's density "
                                        "is set here, as in the paper)", minimum=1.0, maximum=1e6),
-    "major_strain_max": Param(0.10, "-", "major principal (log) strain at the end of shear", minimum=1e-4,
+    "major_strain_max": Param(0.08, "-", "major principal (log) strain at the end of shear", minimum=1e-4,
                               maximum=0.5),
-    "inertial_number": Param(1e-3, "-", "target inertial number of the shear (rate = I / (d_mean sqrt(rho / p)))",
+    "inertial_number": Param(2e-3, "-", "target inertial number of the shear (rate = I / (d_mean sqrt(rho / p)))",
                              minimum=1e-6, maximum=0.1),
     "prepare_inertial_number": Param(2e-2, "-", "inertial number bounding the servo's strain rate in "
                                                  "preparation and hydrostatic loading", minimum=1e-6, maximum=0.5),
