@@ -98,6 +98,17 @@ B_VALUES = (0.0, 0.25, 0.5, 0.75, 1.0)
 SERIES = [{"mean_stress_kpa": p, "b": b} for p in MEAN_STRESSES_KPA for b in B_VALUES]
 QUICK_SERIES = [{"mean_stress_kpa": 2400.0, "b": 0.0}, {"mean_stress_kpa": 2400.0, "b": 1.0}]
 
+#: what `make regression` compares (yade_lab/regression.py): quick = QUICK_SERIES (b = 0 and 1 at 2.4 MPa on the
+#: small cell), full = one test at the paper's size (p 2.4 MPa, b 0.5; the 30-test sweep is `make true-triaxial`)
+REGRESSION = {
+    "quick": {"sets": {}},
+    "full": {"sets": {"mean_stress_kpa": 2400.0, "b": 0.5}},
+    "series": ["all_checks_ok"],
+    "runs": ["q_max_kpa", "major_strain_at_q_max", "phi_max_deg", "volumetric_strain_end", "void_ratio_start",
+             "checks_ok"],
+    "curves": {"x": "major_strain", "y": ["q_kpa", "volumetric_strain", "strain_2"], "at": [0.005, 0.01, 0.02, 0.04]},
+}
+
 #: the paper's reported numbers (Sec. 3.1, 4.1, 4.3)
 PAPER = {"particles": 8927, "void_ratio": 0.48, "fabric_alpha": {"XY": 0.024, "YZ": 0.039, "ZX": 0.037},
          "b_ps": 0.355, "eq7_8": {"A2": -3.05, "A3": 3.11, "C": -0.06}, "closest_criterion": "lade_duncan",
