@@ -213,7 +213,7 @@ def test_clumps_keep_mass_and_inertia(cache):
     r1 = dyad_geometry(1.0, 1.5)[0]
     for b in O.bodies:
         if b.isClump:
-            member = O.bodies[b.shape.members.keys()[0]]
+            member = O.bodies[list(b.shape.members.keys())[0]]
             vol = (member.shape.radius / r1) ** 3
             assert b.state.mass == pytest.approx(2600 * vol, rel=1e-9)
     r = tt.simulate(card, params, 2, cache_dir=cache)

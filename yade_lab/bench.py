@@ -203,7 +203,49 @@ def bench_true_triaxial_parallel(out_dir, quick=False, steps=1000) -> dict:
     return out
 
 
-BENCHES = {"clay": bench_clay, "true-triaxial": bench_true_triaxial,
+def bench_true_triaxial_options(out_dir, quick=True) -> dict:
+    """Cost of the crushing and clump options against spheres: one test each on the quick cell (600 particles,
+    p = 8 MPa, b = 0; its own specimen each, built first), wall time of the shear and particle-steps/s."""
+    from .cards import load_card
+    from .lab import build_specs
+    from .results import read_run
+    from .runner import run_batch
+    cache = os.path.join(os.path.abspath(out_dir), ".cache-true-triaxial-options")
+    work = tempfile.mkdtemp(prefix="bench-tt-opt-", dir=out_dir)
+    variants = {"spheres": ({}, {}), "crushing": ({"crushing": True}, {}),
+                "clumps": ({}, {"particle_shape": "clump", "clump_aspect_ratio": 1.5})}
+    try:
+        rows = {}
+        for name, (sets, card_changes) in variants.items():
+            spec = build_specs("true-triaxial", sets=dict(sets, mean_stress_kpa=8000.0, b=0.0), quick=True)[0]
+            if card_changes:
+                from .spec import RunSpec
+                card = load_card(os.path.join(REPO_ROOT, "materials", "rockfill-seed002-table1.yaml"))
+                spec = RunSpec(spec.experiment, card.with_values(**card_changes).to_dict(), spec.params, spec.seed)
+            d = os.path.join(work, name)
+            rec = run_batch([spec], d, jobs=1, cache_dir=cache, log=None)[0]
+            if rec["status"] != "completed":
+                rows[name] = {"failed": rec.get("cause")}
+                continue
+            res = read_run(rec["path"])
+            pv = res.provenance
+            rows[name] = {"particles_end": pv["particles"], "dt_s": pv["dt_s"], "shear_steps": pv["stage_steps"]["shear"],
+                          "shear_wall_time_s": pv["shear_wall_time_s"],
+                          "shear_particle_steps_per_s": pv["shear_particle_steps_per_s"],
+                          "prepare_wall_time_s": pv["preparation"]["prepare"]["wall_time_s"],
+                          "q_max_kpa": res.summary["q_max_kpa"], "broken": res.summary.get("broken_particles"),
+                          "checks_ok": res.summary.get("checks_ok")}
+        base = rows.get("spheres", {}).get("shear_wall_time_s")
+        for name, r in rows.items():
+            if base and "shear_wall_time_s" in r:
+                r["shear_wall_time_over_spheres"] = r["shear_wall_time_s"] / base
+        return {"benchmark": "true-triaxial options on the quick cell (600 particles, p 8 MPa, b 0)", "variants": rows,
+                "command": "cpuslot bin/yade-lab bench --only true-triaxial-options"}
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+BENCHES = {"clay": bench_clay, "true-triaxial": bench_true_triaxial, "true-triaxial-options": bench_true_triaxial_options,
            "true-triaxial-parallel": bench_true_triaxial_parallel}
 
 

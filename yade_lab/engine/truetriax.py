@@ -325,8 +325,8 @@ class CellServo:
         self.last_goal = np.zeros(3)
 
     def modulus(self, O):
-        Y = load_yade()
-        z = float(Y.utils.avgNumInteractions())
+        # coordination from YADE's C++ interaction count (utils.avgNumInteractions loops in Python: too slow here)
+        z = 2.0 * O.interactions.countReal() / max(1, particle_count_fast(O))
         phi = solid_volume_fast(O, self.density) / O.cell.volume
         return max(z * phi * self.k / (4.0 * math.pi * self.radius), 1e-30)
 
@@ -375,6 +375,15 @@ def solid_volume_fast(O, density):
     if cache is None or cache[0] != key:
         solid_volume_fast._cache = (key, solid_volume(O, density)["by_mass_m3"])
     return solid_volume_fast._cache[1]
+
+
+def particle_count_fast(O):
+    """Number of particles (spheres that are not clump members, and clumps), recounted every 1000 steps."""
+    key = (len(O.bodies), O.iter // 1000)
+    cache = getattr(particle_count_fast, "_cache", None)
+    if cache is None or cache[0] != key:
+        particle_count_fast._cache = (key, len(_particles(O)))
+    return particle_count_fast._cache[1]
 
 
 def servo_hydrostatic(pressure, params, stage, max_rate, k, radius, density, log=None):
@@ -568,7 +577,7 @@ def run_true_triaxial(card, params, seed, cache_dir=None, log=None) -> dict:
                "deviatoric_strain": float(math.sqrt(2.0) / 3.0 * math.sqrt((eps[0] - eps[1]) ** 2 + (eps[1] - eps[2]) ** 2
                                                                          + (eps[2] - eps[0]) ** 2)),
                "void_ratio": float(O.cell.volume / sv["by_mass_m3"] - 1.0),
-               "coordination": float(Y.utils.avgNumInteractions()),
+               "coordination": 2.0 * O.interactions.countReal() / max(1, particle_count_fast(O)),
                "unbalanced_force": float(Y.utils.unbalancedForce()),
                "inertial_number": inertial_number(rate, d, rho, max(p, 1.0)),
                "step": float(O.iter - it0), "time": float((O.iter - it0) * O.dt)}
