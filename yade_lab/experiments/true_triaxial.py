@@ -31,9 +31,9 @@ PARAMS = {
     "cloud_solid_fraction": Param(0.33, "-", "solid fraction of the initial random cloud", minimum=0.01, maximum=0.5),
     "prepare_kpa": Param(200.0, "kPa", "stress of the frictionless isotropic compression (the specimen's density "
                                        "is set here, as in the paper)", minimum=1.0, maximum=1e6),
-    "major_strain_max": Param(0.08, "-", "major principal (log) strain at the end of shear", minimum=1e-4,
+    "major_strain_max": Param(0.07, "-", "major principal (log) strain at the end of shear", minimum=1e-4,
                               maximum=0.5),
-    "inertial_number": Param(2e-3, "-", "target inertial number of the shear (rate = I / (d_mean sqrt(rho / p)))",
+    "inertial_number": Param(2.5e-3, "-", "target inertial number of the shear (rate = I / (d_mean sqrt(rho / p)))",
                              minimum=1e-6, maximum=0.1),
     "prepare_inertial_number": Param(2e-2, "-", "inertial number bounding the servo's strain rate in "
                                                  "preparation and hydrostatic loading", minimum=1e-6, maximum=0.5),
@@ -85,7 +85,7 @@ PARAMS = {
 }
 
 #: a ~600-particle cell that runs a test in well under a minute on one core
-QUICK = {"n_particles": 600, "records": 50, "major_strain_max": 0.06, "inertial_number": 2e-3}
+QUICK = {"n_particles": 600, "records": 50, "major_strain_max": 0.06}
 #: test parameters that determine the prepared specimen hydrostatically loaded to p (the rest vary in a series)
 PREPARATION_KEYS = ("specimen", "n_particles", "cloud_solid_fraction", "prepare_kpa", "prepare_inertial_number",
                     "servo_tolerance", "unbalanced_tolerance", "prepare_unbalanced", "servo_step_budget", "timestep_safety",
