@@ -9,6 +9,7 @@ EXPERIMENTS = {
     "clay-triaxial": "yade_lab.experiments.clay_triaxial",
     "rockfill-shear": "yade_lab.experiments.rockfill_shear",
     "sand-shear": "yade_lab.experiments.sand_shear",
+    "true-triaxial": "yade_lab.experiments.true_triaxial",
 }
 
 
