@@ -31,10 +31,11 @@ DATA_SEED = 11
 #: the recovered bond strength must lie within this factor of the hidden one (the bond stiffness is
 #: held at its documented default, not the hidden value, so sigma_c compensates)
 BOND_FACTOR = 1.6
-#: hidden bond strength (Pa): three times the lowest confining stress, so that the bonds' signature stands
-#: well above the packing noise of 250-sphere specimens (at 1.1e5 Pa the gap before was 0.40 against a
-#: noise gap of 0.27, and no recalibration could halve it)
-HIDDEN_BOND = 3.0e5
+#: hidden bond strength (Pa), the paper's Table 1 value. Measured (session 2, make diagnosis-proof
+#: ONLY=bonds): bond_cohesion named, bond strength recovered as 1.079e5 Pa, but gap 0.402 -> 0.280 (70 %,
+#: not the 30 % asked) against a noise gap of 0.267 at 250 spheres; at 3e5 Pa the noise gap grew to 0.508
+#: and nothing was named. The proof needs larger specimens or replicated data (open, issue 8).
+HIDDEN_BOND = 1.1e5
 #: the recovered rolling-resistance coefficient must lie within this of the hidden one
 ROLLING_TOL = 0.12
 

@@ -388,7 +388,7 @@ def _check_strain_range(src, prefix, experiment, params, curve, path):
     key, column = spec
     if column in curve.columns and key in params:
         xmax = float(max(curve.columns[column]))
-        if xmax > params[key] * (1 + 1e-9):
+        if xmax > params[key] * (1 + 1e-3):  # a run stops on the first record at or past its end
             raise LabInputError(src, f"{prefix}sets.{key}", f"the simulated test ends at {column} {params[key]:g} but "
                                                           f"{path} goes to {xmax:g}: set {key} >= {xmax:g}")
 
