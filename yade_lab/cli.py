@@ -5,6 +5,7 @@ import argparse
 import os
 import sys
 
+from . import executors
 from .errors import LabError, LabInputError
 
 
@@ -70,6 +71,7 @@ def main(argv=None) -> int:
     r.add_argument("--quick", action="store_true", help="small specimen (about a minute)")
     r.add_argument("--seed", type=int, default=1)
     r.add_argument("--jobs", type=int, default=None, help="parallel jobs (default: cores)")
+    executors.add_arguments(r)
     r.set_defaults(func=_cmd_run)
     p = sub.add_parser("post", help="post-process contract CSV files or run files")
     p.add_argument("files", nargs="+")
@@ -80,6 +82,7 @@ def main(argv=None) -> int:
     b.add_argument("--out", required=True)
     b.add_argument("--jobs", type=int, default=None)
     b.add_argument("--quick", action="store_true")
+    executors.add_arguments(b)
     b.set_defaults(func=_cmd_batch)
     be = sub.add_parser("bench", help="benchmarks: lab against a bare YADE loop")
     be.add_argument("--out", default="results/bench")
@@ -92,6 +95,7 @@ def main(argv=None) -> int:
     ca.add_argument("--store", default=None, help="directory of evaluated points (default: case 'store' or OUT/points)")
     ca.add_argument("--jobs", type=int, default=None, help="parallel jobs (default: YADE_LAB_JOBS or 1)")
     ca.add_argument("--budget", type=int, default=None, help="parameter points to evaluate (default: case 'budget')")
+    executors.add_arguments(ca)
     ca.set_defaults(func=_cmd_calibrate)
     se = sub.add_parser("sensitivity", help="one-at-a-time or Morris sensitivity of features to card parameters")
     se.add_argument("case", help="case file (YAML)")
@@ -99,16 +103,24 @@ def main(argv=None) -> int:
     se.add_argument("--method", choices=("oat", "morris"), default=None, help="default: case sensitivity.method or oat")
     se.add_argument("--store", default=None)
     se.add_argument("--jobs", type=int, default=None)
+    executors.add_arguments(se)
     se.set_defaults(func=_cmd_sensitivity)
     dg = sub.add_parser("diagnose", help="the discrepancy workflow: name the missing effect (docs/diagnosis.md)")
     dg.add_argument("case", help="case file (YAML)")
     dg.add_argument("--out", required=True)
     dg.add_argument("--store", default=None, help="directory of simulated points (default: case 'store' or OUT/points)")
     dg.add_argument("--jobs", type=int, default=None, help="parallel jobs (default: YADE_LAB_JOBS or 1)")
+    executors.add_arguments(dg)
     dg.set_defaults(func=_cmd_diagnose)
     a = ap.parse_args(argv)
     try:
-        return a.func(a)
+        executor = executors.from_arguments(a) if hasattr(a, "executor") else None
+        with executors.use(executor):
+            try:
+                return a.func(a)
+            finally:
+                if executor is not None:
+                    executor.close()
     except LabInputError as exc:
         print(f"yade-lab: input error: {exc}", file=sys.stderr)
         return 2

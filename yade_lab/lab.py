@@ -44,12 +44,12 @@ def build_specs(experiment: str, card_path: str | None = None, sets: dict | None
     return specs
 
 
-def run_series(specs: list[RunSpec], out: str, jobs: int | None = None, log=print) -> dict:
+def run_series(specs: list[RunSpec], out: str, jobs: int | None = None, log=print, executor=None) -> dict:
     """Run specs in parallel, post-process their CSVs, write <out>/summary.json; returns the summary."""
     from .post import cli as post_cli
     t0 = time.perf_counter()
     exp = get_experiment(specs[0].experiment)
-    records = run_batch(specs, out, jobs=jobs, log=log)
+    records = run_batch(specs, out, jobs=jobs, log=log, executor=executor)
     runs, csvs = [], []
     for rec in records:
         if rec["status"] != "completed":

@@ -2,7 +2,8 @@
 
 A run writes ``<out>/<label>-<run_id>.h5`` (status, spec, series, checks, provenance) and the
 contract CSV ``<out>/<label>.csv``. A batch runs each spec in its own process
-(``python -m yade_lab.worker``), ``jobs`` at a time with one OpenMP thread each, isolates failures
+(``python -m yade_lab.worker``) on an executor (``yade_lab.executors``: local processes, ``jobs``
+at a time with one OpenMP thread each, by default; or a Dask cluster), isolates failures
 (one job failing or being killed does not stop the others), and skips specs whose completed result
 already exists, so running the same batch again runs only what is missing or failed.
 """
@@ -11,7 +12,6 @@ from __future__ import annotations
 import inspect
 import json
 import os
-import subprocess
 import sys
 import time
 import traceback
@@ -90,28 +90,37 @@ def run_spec(spec: RunSpec, out_dir: str, cache_dir: str | None = None, log=None
 
 
 def run_batch(specs: list, out_dir: str, jobs: int | None = None, cache_dir: str | None = None,
-              prepare_first: bool = True, log=print, timeout_s: float | None = None) -> list[dict]:
-    """Run specs in parallel worker processes; returns one record per spec (status, path, cause)."""
+              prepare_first: bool = True, log=print, timeout_s: float | None = None, executor=None) -> list[dict]:
+    """Run specs on ``executor`` (default: the one set by ``executors.use``, else local worker
+    processes, ``jobs`` at a time); returns one record per spec (status, path, cause)."""
+    from .executors import LocalExecutor, active
+    executor = executor or active() or LocalExecutor(jobs=jobs)
     jobs = jobs or int(os.environ.get("YADE_LAB_JOBS", os.cpu_count() or 1))
     cache_dir = cache_dir or default_cache_dir()
     os.makedirs(out_dir, exist_ok=True)
     records = []
-    todo = []
+    todo, queued = [], set()
     for spec in specs:
         done = find_completed(out_dir, spec)
         if done:
             records.append({"run_id": spec.run_id, "label": label_of(spec), "status": "completed", "path": done,
                             "reused": True})
-        else:
+        elif spec.run_id not in queued:  # the same spec twice runs once (two attempts never share files)
+            queued.add(spec.run_id)
             todo.append(spec)
     if prepare_first and todo:
         # every spec sharing a specimen finds it in the cache: prepare each distinct one once, in parallel
         seen = {}
         for spec in todo:
             seen.setdefault(_prep_identity(spec), spec)
-        _run_workers(list(seen.values()), out_dir, jobs, cache_dir, log, prepare_only=True, timeout_s=timeout_s)
-    records += _run_workers(todo, out_dir, jobs, cache_dir, log, prepare_only=False, timeout_s=timeout_s)
-    atomic_write_json(os.path.join(out_dir, "batch.json"), {"runs": records,
+        executor.run_jobs(list(seen.values()), out_dir, cache_dir, log=log, prepare_only=True, timeout_s=timeout_s,
+                          jobs=jobs)
+    ran = executor.run_jobs(todo, out_dir, cache_dir, log=log, prepare_only=False, timeout_s=timeout_s, jobs=jobs)
+    by_id = {r["run_id"]: r for r in ran}
+    # one record per given spec, in the given order
+    reused = {r["run_id"]: r for r in records}
+    records = [reused.get(s.run_id) or by_id[s.run_id] for s in specs]
+    atomic_write_json(os.path.join(out_dir, "batch.json"), {"runs": records, "executor": executor.describe(),
                                                             "failed": [r for r in records if r["status"] != "completed"]})
     return records
 
@@ -125,52 +134,10 @@ def _prep_identity(spec):
 
 
 def _run_workers(specs, out_dir, jobs, cache_dir, log, prepare_only, timeout_s):
-    pending = list(specs)
-    running = []
-    records = []
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=REPO_ROOT)
-    spec_dir = os.path.join(out_dir, ".specs")
-    os.makedirs(spec_dir, exist_ok=True)
-    while pending or running:
-        while pending and len(running) < jobs:
-            spec = pending.pop(0)
-            spec_file = os.path.join(spec_dir, f"{spec.run_id}.json")
-            atomic_write_json(spec_file, spec.to_dict())
-            log_file = os.path.join(out_dir, f"{label_of(spec)}-{spec.run_id}{'.prepare' if prepare_only else ''}.log")
-            cmd = [PYTHON, "-m", "yade_lab.worker", spec_file, out_dir, "--cache", cache_dir]
-            if prepare_only:
-                cmd.append("--prepare-only")
-            fh = open(log_file, "w")
-            proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
-            running.append((spec, proc, fh, log_file, time.time()))
-            if log:
-                log(f"[batch] {'prepare' if prepare_only else 'run'} {label_of(spec)} ({spec.run_id}) started")
-        time.sleep(0.2)
-        still = []
-        for spec, proc, fh, log_file, t0 in running:
-            rc = proc.poll()
-            if rc is None and timeout_s and time.time() - t0 > timeout_s:
-                proc.kill()
-                rc = proc.wait()
-            if rc is None:
-                still.append((spec, proc, fh, log_file, t0))
-                continue
-            fh.close()
-            rec = {"run_id": spec.run_id, "label": label_of(spec), "returncode": rc, "log": log_file,
-                   "wall_time_s": time.time() - t0}
-            if prepare_only:
-                rec["status"] = "prepared" if rc == 0 else "failed"
-            else:
-                path = find_completed(out_dir, spec)
-                rec["status"] = "completed" if (rc == 0 and path) else "failed"
-                rec["path"] = path
-            if rec["status"] == "failed":
-                rec["cause"] = _failure_cause(out_dir, spec, rc, log_file)
-            records.append(rec)
-            if log:
-                log(f"[batch] {rec['label']}: {rec['status']}" + (f" ({rec['cause']})" if "cause" in rec else ""))
-        running = still
-    return records
+    """Local worker processes (kept for callers of the old name; see executors.LocalExecutor)."""
+    from .executors import LocalExecutor
+    return LocalExecutor(jobs=jobs).run_jobs(specs, out_dir, cache_dir, log=log, prepare_only=prepare_only,
+                                             timeout_s=timeout_s)
 
 
 def _failure_cause(out_dir, spec, rc, log_file):

@@ -13,6 +13,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default=None)
     ap.add_argument("--prepare-only", action="store_true")
     a = ap.parse_args(argv)
+    from .executors import die_with_parent_if_asked
+    die_with_parent_if_asked()  # a job started by an executor dies with it (no orphaned YADE runs)
     from .errors import LabError
     from .spec import RunSpec
     with open(a.spec) as fh:

@@ -27,11 +27,13 @@ from ..spec import RunSpec
 
 
 class LabModel:
-    def __init__(self, case, store: str, jobs: int | None = None, log=print, cache_dir: str | None = None):
+    def __init__(self, case, store: str, jobs: int | None = None, log=print, cache_dir: str | None = None,
+                 executor=None):
         self.case = case
         self.store = os.path.abspath(store)
         self.cache_dir = cache_dir or os.path.join(self.store, ".specimens")
         self.jobs = jobs or int(os.environ.get("YADE_LAB_JOBS", "1") or 1)
+        self.executor = executor  # None: executors.use's, else local processes (yade_lab/executors.py)
         self.log = log or (lambda *_: None)
         self.base_card = case.start_card
         self.runs_simulated = 0
@@ -96,7 +98,8 @@ class LabModel:
         n_runs = sum(len(s) for s in all_specs)
         if todo:
             t0 = time.perf_counter()
-            recs = run_batch(todo, self.store, jobs=self.jobs, cache_dir=self.cache_dir, log=self._batch_log)
+            recs = run_batch(todo, self.store, jobs=self.jobs, cache_dir=self.cache_dir, log=self._batch_log,
+                             executor=self.executor)
             self.sim_wall_time_s += time.perf_counter() - t0
             bad = [r for r in recs if r.get("status") != "completed"]
             self.runs_failed += len(bad)
