@@ -72,7 +72,76 @@ def bench_clay(out_dir, quick=False) -> dict:
         shutil.rmtree(work, ignore_errors=True)
 
 
-BENCHES = {"clay": bench_clay}
+def bench_dask(out_dir, quick=False) -> dict:
+    """Throughput of the 16-run table scripts/dask-bench.table (150 spheres, 3 % strain, about 1-2 s of
+    CPU each) on the local process pool and on a Dask LocalCluster (127.0.0.1) of 1 and 2 workers
+    (one job each, one thread per job); every configuration starts from an empty output directory
+    and specimen cache, so each does the same 4 preparations and 16 runs. Scheduling overhead per
+    job = (wall on Dask - wall on the local pool at the same concurrency) / 16. The reference for
+    each configuration is the simulation time inside its own jobs (sum of the runs' YADE wall
+    times / (wall x concurrency)), measured in the same run. Needs both cores: run it as
+    ``cpuslot -n 2 bin/yade-lab bench --only dask``."""
+    from distributed import Client, LocalCluster
+    from .batch_table import specs_from_table
+    from .executors import DaskExecutor, LocalExecutor
+    from .results import read_run
+    from .runner import run_batch
+    table = os.path.join(REPO_ROOT, "scripts", "dask-bench.table")
+    specs = specs_from_table(table)
+    if quick:
+        specs = specs[:8]
+    work = tempfile.mkdtemp(prefix="bench-dask-", dir=out_dir)
+    old_prefix = os.environ.get("YADE_LAB_JOB_PREFIX")
+    os.environ["YADE_LAB_JOB_PREFIX"] = ""  # the benchmark holds both cores itself (cpuslot -n 2)
+    configs = []
+    try:
+        def one(name, executor, concurrency):
+            out = os.path.join(work, name)
+            t0 = time.perf_counter()
+            recs = run_batch(specs, out, cache_dir=os.path.join(work, f"cache-{name}"), log=None, executor=executor,
+                             jobs=concurrency)
+            wall = time.perf_counter() - t0
+            ok = [r for r in recs if r["status"] == "completed"]
+            sim = sum(float(read_run(r["path"]).provenance["wall_time_s"]) for r in ok)
+            configs.append({"name": name, "concurrency": concurrency, "wall_time_s": round(wall, 3),
+                            "completed": len(ok), "failed": len(recs) - len(ok),
+                            "jobs_per_minute": round(60.0 * len(ok) / wall, 2),
+                            "simulation_time_s": round(sim, 3),
+                            "simulation_share": round(sim / (wall * concurrency), 3)})
+            return recs
+
+        for k in (1, 2):
+            one(f"local-{k}", LocalExecutor(jobs=k), k)
+        for k in (1, 2):
+            with LocalCluster(n_workers=k, threads_per_worker=1, processes=True, host="127.0.0.1",
+                              dashboard_address="127.0.0.1:0") as cl, Client(cl) as client:
+                one(f"dask-{k}-worker{'s' if k > 1 else ''}", DaskExecutor(client=client), k)
+        by = {c["name"]: c for c in configs}
+        n = len(specs)
+        overhead = {f"{k}": round((by[f"dask-{k}-worker{'s' if k > 1 else ''}"]["wall_time_s"]
+                                   - by[f"local-{k}"]["wall_time_s"]) / n, 3) for k in (1, 2)}
+        ratio = {f"{k}": round(by[f"dask-{k}-worker{'s' if k > 1 else ''}"]["jobs_per_minute"]
+                               / by[f"local-{k}"]["jobs_per_minute"], 3) for k in (1, 2)}
+        res0 = read_run(next(os.path.join(work, "local-1", f) for f in sorted(os.listdir(os.path.join(work, "local-1")))
+                             if f.endswith(".h5")))
+        return {"benchmark": f"{n}-run table {os.path.relpath(table, REPO_ROOT)} on the local pool and on a Dask "
+                             "LocalCluster (127.0.0.1), one job per worker, one thread per job",
+                "runs": n, "particles": res0.provenance.get("particles"), "configs": configs,
+                "dask_over_local_throughput": ratio,
+                "scheduling_overhead_per_job_s": overhead,
+                "speedup_2_over_1_workers": round(by["dask-2-workers"]["jobs_per_minute"]
+                                                  / by["dask-1-worker"]["jobs_per_minute"], 3),
+                "yade_version": res0.provenance.get("yade_version"), "lab_version": res0.provenance.get("lab_version"),
+                "command": "cpuslot -n 2 bin/yade-lab bench --only dask" + (" --quick" if quick else "")}
+    finally:
+        if old_prefix is None:
+            os.environ.pop("YADE_LAB_JOB_PREFIX", None)
+        else:
+            os.environ["YADE_LAB_JOB_PREFIX"] = old_prefix
+        shutil.rmtree(work, ignore_errors=True)
+
+
+BENCHES = {"clay": bench_clay, "dask": bench_dask}
 
 
 def main(out_dir="results/bench", quick=False, which="all") -> int:

@@ -87,7 +87,7 @@ def main(argv=None) -> int:
     be = sub.add_parser("bench", help="benchmarks: lab against a bare YADE loop")
     be.add_argument("--out", default="results/bench")
     be.add_argument("--quick", action="store_true")
-    be.add_argument("--which", default="all")
+    be.add_argument("--which", "--only", dest="which", default="all", help="clay, dask or all (default)")
     be.set_defaults(func=_cmd_bench)
     ca = sub.add_parser("calibrate", help="calibrate a material card against measured data (docs/calibration.md)")
     ca.add_argument("case", help="case file (YAML)")

@@ -300,6 +300,13 @@ def _dask_job(spec_dict: dict, out_dir: str | None, cache_dir: str | None, prepa
         shutil.rmtree(stage, ignore_errors=True)
 
 
+def _transient(exc) -> bool:
+    """An error worth a resubmission: a lost worker or connection, a file-system hiccup; not a bug."""
+    names = {c.__name__ for c in type(exc).__mro__}
+    return bool(names & {"KilledWorker", "CommClosedError", "OSError", "TimeoutError", "CancelledError"}) \
+        and not isinstance(exc, ImportError)
+
+
 class DaskExecutor(Executor):
     """Jobs as Dask tasks on a distributed cluster (scheduler address, scheduler file or a Client)."""
 
@@ -363,8 +370,10 @@ class DaskExecutor(Executor):
         attempt = uuid.uuid4().hex[:8]
         shared = self.transfer == "shared"
         cache = cache_dir if shared and self.worker_cache is None else self.worker_cache
-        kw = {"key": f"yade-lab-{'prepare' if prepare_only else 'run'}-{spec.run_id}-{attempt}", "pure": False,
-              "retries": self.retries}
+        # no Dask-level retries: an error inside the job is deterministic (a failed simulation is a
+        # result); a lost worker is handled by the scheduler, and what still fails transiently is
+        # resubmitted by run_jobs
+        kw = {"key": f"yade-lab-{'prepare' if prepare_only else 'run'}-{spec.run_id}-{attempt}", "pure": False}
         if self.resource:
             kw["resources"] = {self.resource: 1}
         return self.client.submit(_dask_job, spec.to_dict(), os.path.abspath(out_dir) if shared else None, cache,
@@ -373,6 +382,8 @@ class DaskExecutor(Executor):
     def run_jobs(self, specs, out_dir, cache_dir, log=None, prepare_only=False, timeout_s=None, jobs=None):
         from distributed import as_completed
         from .runner import label_of
+        if not specs:
+            return []
         os.makedirs(out_dir, exist_ok=True)
         what = "prepare" if prepare_only else "run"
         t_start, tries, futures = {}, {}, {}   # futures: key -> (future, spec), kept until read
@@ -390,7 +401,7 @@ class DaskExecutor(Executor):
             try:
                 out = fut.result()
             except Exception as exc:  # noqa: BLE001 (KilledWorker, CommClosedError, an error in the task)
-                if tries[spec.run_id] < self.retries:
+                if tries[spec.run_id] < self.retries and _transient(exc):
                     tries[spec.run_id] += 1
                     self.resubmitted += 1
                     if log:
@@ -399,9 +410,11 @@ class DaskExecutor(Executor):
                     futures[new.key] = (new, spec)
                     ac.add(new)
                     continue
+                hint = (" (the Dask workers cannot import the lab: start them with PYTHONPATH=<lab checkout>, "
+                        "docs/dask.md)" if isinstance(exc, ImportError) else "")
                 rec = {"run_id": spec.run_id, "label": label_of(spec), "returncode": None, "log": None,
                        "wall_time_s": time.time() - t_start[spec.run_id], "status": "failed",
-                       "cause": f"dask: {type(exc).__name__}: {exc}", "attempts": tries[spec.run_id] + 1}
+                       "cause": f"dask: {type(exc).__name__}: {exc}{hint}", "attempts": tries[spec.run_id] + 1}
                 if not prepare_only:
                     rec["path"] = None
                 records.append(rec)
