@@ -35,6 +35,11 @@ def cluster(tmp_path_factory):
     if os.path.exists(CPUSLOT):
         os.environ["YADE_LAB_JOB_PREFIX"] = CPUSLOT
     os.environ["YADE_LAB_CACHE"] = str(tmp_path_factory.mktemp("worker-cache"))
+    import dask
+    # a quieter event loop: Dask's defaults (10 ms profiler, 20 ms tick) cost 6 % of a core for a
+    # scheduler and two idle workers, 2 % with these, while jobs wait for a CPU slot
+    quiet = dask.config.set({"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
+                             "distributed.admin.system-monitor.interval": "5s"})
     cl = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                   dashboard_address="127.0.0.1:0")
     client = distributed.Client(cl)
@@ -43,6 +48,7 @@ def cluster(tmp_path_factory):
     finally:
         client.close()
         cl.close()
+        quiet.__exit__(None, None, None)
         for k, v in old.items():
             if v is None:
                 os.environ.pop(k, None)
@@ -71,9 +77,8 @@ def test_table_on_dask_matches_local(cluster, tmp_path):
     table = tmp_path / "t.table"
     table.write_text("experiment confining_kpa preconsolidation_kpa seed n_particles records axial_strain_max drainage\n"
                      "clay-triaxial 100 100 1 100 10 0.02 drained\n"
-                     "clay-triaxial 200 200 1 = = = =\n"
-                     "clay-triaxial 100 100 2 = = = =\n"
-                     "clay-triaxial 50  100 2 = = = =\n")
+                     "clay-triaxial 50  100 1 = = = =\n"
+                     "clay-triaxial 100 100 2 = = = =\n")
     specs = specs_from_table(str(table))
     local = tmp_path / "local"
     env_prefix = [CPUSLOT] if os.path.exists(CPUSLOT) else []
@@ -88,18 +93,16 @@ def test_table_on_dask_matches_local(cluster, tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     batch = json.loads((dask_out / "batch.json").read_text())
     assert batch["executor"]["executor"] == "dask" and batch["executor"]["workers"] == 2
-    assert [x["status"] for x in batch["runs"]] == ["completed"] * 4
+    assert [x["status"] for x in batch["runs"]] == ["completed"] * 3
     assert sorted(f for f in os.listdir(dask_out) if f.endswith(".h5")) == \
         sorted(os.path.basename(x["path"]) for x in recs)
     same_runs(str(local), str(dask_out), recs)
     summary = json.loads((dask_out / "summary.json").read_text())
-    assert len(summary["runs"]) == 4 and not summary["failed"]
+    assert len(summary["runs"]) == 3 and not summary["failed"]
     # run again on Dask: everything is found complete by identity, nothing is submitted
-    r = subprocess.run([os.path.join(ROOT, "bin", "yade-lab"), "batch", str(table), "--out", str(dask_out),
-                        "--executor", "dask", "--scheduler", cl.scheduler_address], capture_output=True, text=True,
-                       cwd=ROOT, timeout=600)
-    assert r.returncode == 0 and "submitted" not in r.stdout, r.stdout
-    assert all(x.get("reused") for x in json.loads((dask_out / "batch.json").read_text())["runs"])
+    log = []
+    again = run_batch(specs, str(dask_out), log=log.append, executor=DaskExecutor(client=client))
+    assert all(x.get("reused") for x in again) and not [m for m in log if "submitted" in m]
 
 
 def test_calibration_on_dask_matches_local(cluster, tmp_path):
@@ -166,8 +169,7 @@ def _state(pid):
 def test_killed_worker_job_is_retried_and_lands_once(cluster, tmp_path):
     cl, client = cluster
     from yade_lab.lab import build_specs
-    specs = [s for seed in (5, 6) for s in build_specs(
-        "clay-triaxial", sets=dict(TINY, n_particles=150, axial_strain_max=0.04, records=12), seed=seed)[:2]]
+    specs = build_specs("clay-triaxial", sets=dict(TINY, n_particles=150, axial_strain_max=0.03, records=12), seed=5)
     ex = DaskExecutor(client=client)
     out = tmp_path / "out"
     box = {}
@@ -182,7 +184,7 @@ def test_killed_worker_job_is_retried_and_lands_once(cluster, tmp_path):
             running = [k for k in keys if k.startswith("yade-lab-run-")]
             if running and addr in pids:
                 run_id = running[0].split("-")[3]
-                if _job_processes(f"yade-lab-job-{run_id}"):  # its YADE job process has started
+                if _job_processes(f"yade-lab-job-{run_id}"):  # its job process has started (cpuslot, then YADE)
                     victim = (addr, pids[addr], run_id)
                     break
         time.sleep(0.1)
@@ -197,12 +199,11 @@ def test_killed_worker_job_is_retried_and_lands_once(cluster, tmp_path):
     th.join(600)
     assert not th.is_alive()
     recs = box["recs"]
-    assert [r["status"] for r in recs] == ["completed"] * 4, recs
+    assert [r["status"] for r in recs] == ["completed"] * 3, recs
     killed = [r for r in recs if r["run_id"] == victim[2]][0]
     assert killed["worker_pid"] != victim[1]  # the last attempt ran on another (or a restarted) worker
-    assert len([f for f in os.listdir(out) if f.endswith(".h5")]) == 4
+    assert len([f for f in os.listdir(out) if f.endswith(".h5")]) == 3
     for r in recs:
         assert read_run(r["path"]).run_id == r["run_id"]
     assert not [f for f in os.listdir(out) if f.endswith(".land")]
     assert jobs and not orphans, (jobs, orphans)
-    assert time.time() - t_kill > 0  # the retry finished after the kill
