@@ -47,6 +47,7 @@ class _Done(Exception):
 
 
 def _count_lost(work) -> int:
+    """Result files under ``work`` (checkpoints aside) that no longer read as what they claim to be."""
     lost = 0
     for root, _, files in os.walk(work):
         for f in files:
@@ -222,16 +223,7 @@ def main(out_dir="results/reliability", log=print, only=None) -> int:
                                  "after_rerun": rec["status"], "ok": read_error is not None and rec["status"] == "completed"})
         log(f"[reliability] truncated file: read error '{read_error}', rerun {rec['status']}")
         # results lost: every completed run must still read
-        lost = 0
-        for root, _, files in os.walk(work):
-            for f in files:
-                if f.endswith(".h5") and ".checkpoints" not in root:
-                    try:
-                        r = read_run(os.path.join(root, f), require_completed=False)
-                        if r.status == "completed":
-                            read_run(os.path.join(root, f))
-                    except LabInputError:
-                        lost += 1
+        lost = _count_lost(work)
         report["results_lost"] = lost
         log(f"[reliability] results lost: {lost}")
     except _Done:

@@ -131,6 +131,16 @@ def max_overlap_ratio() -> float:
     return worst
 
 
+def total_force(ids) -> np.ndarray:
+    """Total force (N) the spheres exert on the bodies ``ids`` (walls, plates, facets)."""
+    O = load_yade().O
+    f = np.zeros(3)
+    for i in ids:
+        v = O.forces.f(i)
+        f += (v[0], v[1], v[2])
+    return f
+
+
 def check_timestep(dt: float, critical: float, what: str) -> None:
     """Refuse a time step beyond the stable one (sqrt(m_min / k_max) of a single contact)."""
     if dt > critical:

@@ -68,7 +68,8 @@ import time
 import numpy as np
 
 from . import load_yade, yade_version
-from .common import Stopwatch, check_finite, check_timestep, inertial_number, shear_rate_for_inertial_number
+from .common import (Stopwatch, check_finite, check_timestep, inertial_number, shear_rate_for_inertial_number,
+                     total_force)
 from .contact import interaction_loop, make_particle_material, particle_density, radius_of
 from ..errors import RunFailed
 from ..spec import canonical_json
@@ -210,12 +211,7 @@ class ShearBox:
     # --- measurement ----------------------------------------------------------------------------
     def force(self, ids) -> np.ndarray:
         """Total force (N) of the spheres on the bodies ``ids``."""
-        O = load_yade().O
-        f = np.zeros(3)
-        for i in ids:
-            v = O.forces.f(i)
-            f += (v[0], v[1], v[2])
-        return f
+        return total_force(ids)
 
     def top_z(self) -> float:
         return float(load_yade().O.bodies[self.top].state.pos[2])

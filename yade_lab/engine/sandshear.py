@@ -57,7 +57,7 @@ import time
 import numpy as np
 
 from . import load_yade, yade_version
-from .common import Stopwatch, check_finite, inertial_number, shear_rate_for_inertial_number
+from .common import Stopwatch, check_finite, inertial_number, shear_rate_for_inertial_number, total_force
 from ..errors import RunFailed
 from ..spec import canonical_json
 
@@ -178,12 +178,8 @@ class SandBox:
 
     # ---- measurement
     def force(self, ids) -> np.ndarray:
-        O = load_yade().O
-        f = np.zeros(3)
-        for i in ids:
-            v = O.forces.f(i)
-            f += (v[0], v[1], v[2])
-        return f
+        """Total force (N) of the spheres on the bodies ``ids``."""
+        return total_force(ids)
 
     def top_z(self) -> float:
         """z of the top plate's lower face (m)."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 
 from ..spec import Param
+from .rockfill_shear import params_for_condition  # noqa: F401  (same CSV metadata: the normal stress)
 
 NAME = "sand-shear"
 KIND = "direct_shear"
@@ -189,15 +190,6 @@ def series_summary(post: dict) -> dict:
     return out
 
 
-def params_for_condition(metadata: dict, source: str = "<measured>") -> dict:
-    from ..errors import LabInputError
-    try:
-        normal = float(metadata["normal_stress_kpa"])
-    except (KeyError, TypeError, ValueError):
-        raise LabInputError(source, "normal_stress_kpa", "a direct shear test needs its normal stress in kPa") from None
-    if normal <= 0:
-        raise LabInputError(source, "normal_stress_kpa", f"must be > 0 kPa, got {normal:g}")
-    return {"normal_stress_kpa": normal}
 
 
 #: regression (yade_lab.regression): quick tier = one small 160 kPa test (36 mm box, x4 grains, 3 mm of shear)
