@@ -22,10 +22,12 @@ weights: {points: 0.0, phi_peak: 1.0, phi_cs: 1.0}
 tolerance: 0.005            # J = 0.5 %: about 0.1 deg on each angle
 batch: 2
 # full-size correction of the quick calibration (docs/calibration.md, "Refinement"): the calibrated point at
-# 5,155 spheres (the full-size verification), then at most three Gauss-Newton steps there
+# 5,155 spheres (the full-size verification), then at most three Gauss-Newton steps there, each point on two
+# packings (seeds 1 and 1001) averaged: one full-size packing scatters the angles by ~0.5-1 deg
 refine:
   quick: false
   steps: 3
+  replicates: 2
   tolerance: 0.01           # J = 1 %: about 0.2 deg on each angle
 sensitivity:
   parameters: [stiffness, friction, bond_strength, bond_stiffness]

@@ -476,3 +476,57 @@ def test_refine_corrects_the_quick_calibration_on_the_larger_size(tmp_path):
         with pytest.raises(LabInputError) as e:
             load_case(tmp_path / "bad.yaml")
         assert e.value.key == key
+
+
+class PackingBiasToyModel(OffsetToyModel):
+    """The larger-size toy whose packings bias tan(phi): seed 1 by +bias, seed 1001 by -bias."""
+
+    def __init__(self, case, offset, bias):
+        super().__init__(case, offset)
+        self.bias, self.seeds_seen = bias, []
+
+    def simulate_many(self, points, seeds=None):
+        seeds = seeds or [None] * len(points)
+        self.seeds_seen += list(seeds)
+        out = []
+        for p, s in zip(points, seeds):
+            sign = 1.0 if (s or 1) == 1 else -1.0
+            out += super().simulate_many([dict(p, rolling_resistance=p.get("rolling_resistance", 0.2)
+                                               + sign * self.bias)], [s])
+        return out
+
+
+def test_refine_replicates_average_the_packing_bias(tmp_path):
+    phi = math.degrees(math.atan(0.6 * 0.7 + 0.2))
+    for s in (50, 75, 100):
+        write_curve(tmp_path / f"s{s}.csv", direct_shear(normal_kpa=s, phi_deg=phi, noise=0.005, seed=99,
+                                                          max_strain=0.05, n=60))
+    card = yaml.safe_load(open(os.path.join(ROOT, "materials", "clay-seed000-table1.yaml")))
+    card.update(friction=0.3, rolling_resistance=0.2, bond_strength=0.0)
+    (tmp_path / "card.yaml").write_text(yaml.safe_dump(card))
+    base = {"experiment": "rockfill-shear", "material": "card.yaml", "measured": [f"s{s}.csv" for s in (50, 75, 100)],
+            "parameters": {"friction": [0.05, 1.5]}, "budget": 12, "seed": 1, "sets": {"shear_strain_max": 0.05}}
+    refined = {}
+    for reps in (1, 2):
+        raw = dict(base, refine={"sets": {"shear_strain_max": 0.05}, "steps": 3, "tolerance": 0.005,
+                                 "replicates": reps})
+        (tmp_path / "case.yaml").write_text(yaml.safe_dump(raw))
+        case = load_case(tmp_path / "case.yaml")
+        assert case.refine["replicates"] == reps
+        full = []
+
+        def factory(fcase):
+            full.append(PackingBiasToyModel(fcase, offset=0.06, bias=0.03))
+            return full[-1]
+        s = calibrate(case, str(tmp_path / f"out{reps}"), model=ToyModel(case), refine_model=factory,
+                      log=lambda *_: None)
+        refined[reps] = s["parameters"]["friction"]["refined"]
+        assert s["refine"]["replicate_seeds"] == [1, 1001][:reps]
+        assert set(full[0].seeds_seen) == ({None} if reps == 1 else {1, 1001})
+    # one packing fits its own bias (friction 0.55); two packings average it out (the unbiased 0.6)
+    assert refined[1] == pytest.approx(0.55, abs=0.02)
+    assert refined[2] == pytest.approx(0.6, abs=0.02)
+    (tmp_path / "bad.yaml").write_text(yaml.safe_dump(dict(base, refine={"replicates": 0})))
+    with pytest.raises(LabInputError) as e:
+        load_case(tmp_path / "bad.yaml")
+    assert e.value.key == "refine.replicates"

@@ -198,12 +198,17 @@ def refine(case, space, u0, jac, store, jobs, log, out, model_factory=None) -> d
               else LabModel(fcase, os.path.join(store, "refine"), jobs=jobs, log=log))
     measured = fcase.measured
 
+    reps = [case.seed + 1000 * k for k in range(ref.get("replicates", 1))]
+
     def run(u):
-        sim = fmodel.simulate_many([space.from_unit(u)])[0]
-        return sim, obj.evaluate(measured, sim, case.weights, fmodel.blocks)
+        """Simulated curves (of the first packing) and the evaluation, averaged over the replicate packings."""
+        p = space.from_unit(u)
+        sims = fmodel.simulate_many([p] * len(reps), reps if len(reps) > 1 else None)
+        evs = [obj.evaluate(measured, s, case.weights, fmodel.blocks) for s in sims]
+        return sims[0], (evs[0] if len(evs) == 1 else average_evaluations(evs))
 
     log(f"[calibrate] refine: calibrated point on the refinement specimens (sets {ref['sets']}, "
-        f"quick {ref['quick']}), at most {ref['steps']} step(s)")
+        f"quick {ref['quick']}, {len(reps)} packing(s) per point), at most {ref['steps']} step(s)")
     u = np.asarray(u0, float)
     sim, ev = run(u)
     first_sim = sim
@@ -240,7 +245,7 @@ def refine(case, space, u0, jac, store, jobs, log, out, model_factory=None) -> d
             limit /= 2.0
     plot = plot_fit(measured, {"quick-calibrated": first_sim, "refined": sim}, os.path.join(out, "fit-refine.png"),
                     title=f"refinement size: J {hist[0]['objective']:.3g} -> {ev.value:.3g}")
-    return {"u": u, "sets": ref["sets"], "quick": ref["quick"], "history": hist,
+    return {"u": u, "sets": ref["sets"], "quick": ref["quick"], "replicate_seeds": reps, "history": hist,
             "objective_before": hist[0]["objective"], "objective_after": ev.value,
             "method": "output space mapping: Gauss-Newton steps with the quick response surfaces' Jacobian, "
                       "Broyden-updated after each step, on the residuals simulated at the refinement size", **fmodel.counts(), "plot": plot}

@@ -282,7 +282,7 @@ def validate_case(raw, path="<case>", require_parameters: bool = True) -> Case:
     return case
 
 
-REFINE_KEYS = ("quick", "sets", "steps", "tolerance", "step_limit")
+REFINE_KEYS = ("quick", "sets", "steps", "tolerance", "step_limit", "replicates")
 
 
 def _refine(src, base, raw, case, extra):
@@ -304,6 +304,7 @@ def _refine(src, base, raw, case, extra):
     steps = _int(src, "refine.steps", ref.get("steps", 2), 0)
     tol = _float(src, "refine.tolerance", ref.get("tolerance", case.tolerance), 0.0)
     limit = _float(src, "refine.step_limit", ref.get("step_limit", 0.15), 1e-6)
+    replicates = _int(src, "refine.replicates", ref.get("replicates", 1), 1)
     if limit > 1.0:
         raise LabInputError(src, "refine.step_limit", f"must be at most 1 (a share of each parameter's range), got {limit}")
     blocks = []
@@ -313,7 +314,8 @@ def _refine(src, base, raw, case, extra):
     for i, item in enumerate(extra):
         blocks.append(_block(src, base, dict(item, quick=quick, sets=dict(item.get("sets", {}) or {}, **sets)),
                              f"experiments[{i}]", quick, sets))
-    return {"blocks": blocks, "quick": quick, "sets": sets, "steps": steps, "tolerance": tol, "step_limit": limit}
+    return {"blocks": blocks, "quick": quick, "sets": sets, "steps": steps, "tolerance": tol, "step_limit": limit,
+            "replicates": replicates}
 
 
 def _block(src, base, item, where, quick_default, top_sets) -> Block:
