@@ -13,7 +13,7 @@ from yade_lab.cards import load_card
 from yade_lab.cli import main as cli_main
 from yade_lab.diagnosis import effects as fx
 from yade_lab.diagnosis import regions as rg
-from yade_lab.diagnosis.hidden import strip
+from yade_lab.diagnosis.hidden import mean_curve, strip
 from yade_lab.diagnosis.report import CONTRACT_KEYS
 from yade_lab.diagnosis.workflow import diagnose, load_diagnosis_case, score_candidate
 from yade_lab.errors import LabInputError
@@ -254,6 +254,17 @@ def test_hidden_strip_removes_origin():
     assert set(s.metadata) == {"drainage", "confining_stress_kpa"}
     assert s.columns["q_kpa"].tolist() == [5.0]
     assert len(strip(c, every=3)) == 5
+
+
+def test_mean_curve_of_repeated_specimens():
+    x1 = np.linspace(0, 0.1, 11)
+    x2 = np.linspace(0, 0.1, 21)                       # another packing's samples fall elsewhere
+    a = Curve("triaxial", {"drainage": "drained"}, {"axial_strain": x1, "q_kpa": 100 * x1 + 1.0})
+    b = Curve("triaxial", {"drainage": "drained"}, {"axial_strain": x2, "q_kpa": 100 * x2 - 1.0})
+    m = mean_curve([a, b])
+    assert m.columns["axial_strain"].tolist() == x1.tolist()
+    assert np.allclose(m.columns["q_kpa"], 100 * x1)    # the +-1 kPa packing offsets cancel
+    assert mean_curve([a]) is a
 
 
 # --- case options ---------------------------------------------------------------------------------------

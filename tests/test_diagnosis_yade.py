@@ -36,13 +36,17 @@ BOND_FACTOR = 1.6
 #: not the 30 % asked) against a noise gap of 0.267 at 250 spheres; at 3e5 Pa the noise gap grew to 0.508
 #: and nothing was named. The proof needs larger specimens or replicated data (open, issue 8).
 HIDDEN_BOND = 1.1e5
+#: the named-effect proofs: "measured" curves are the mean of this many specimens (seeds 11, 1011,
+#: 2011), as a laboratory repeats a test, on specimens twice the control's size
+DATA_SPECIMENS = 3
+BOND_SETS = dict(TRIAXIAL_SETS, n_particles=500)
 #: the recovered rolling-resistance coefficient must lie within this of the hidden one
 ROLLING_TOL = 0.12
 
 
-def _case(tmp_path, experiment, truth, start, conditions, sets, diagnosis, parameters=None):
+def _case(tmp_path, experiment, truth, start, conditions, sets, diagnosis, parameters=None, specimens=1):
     data = hidden.generate(experiment, truth, conditions, str(tmp_path / "measured"), DATA_SEED, quick=True,
-                           sets=sets, store=str(tmp_path / "hidden-runs"), log=None)
+                           sets=sets, store=str(tmp_path / "hidden-runs"), specimens=specimens, log=None)
     return hidden.write_case(str(tmp_path / "case.yaml"), experiment, start, data, quick=True, seed=1, sets=sets,
                              seeds=[2, 3], parameters=parameters, diagnosis=diagnosis)
 
@@ -59,9 +63,9 @@ def _diagnose(tmp_path, case):
 def test_hidden_bonds_in_triaxial_series_are_named(tmp_path):
     truth = CLAY.with_values(friction=0.15, bond_strength=HIDDEN_BOND, bond_stiffness=1.0e9)
     start = CLAY.with_values(friction=0.3, bond_strength=0.0, bond_stiffness=0.0)
-    case = _case(tmp_path, "clay-triaxial", truth, start, TRIAXIAL_CONDITIONS, TRIAXIAL_SETS,
+    case = _case(tmp_path, "clay-triaxial", truth, start, TRIAXIAL_CONDITIONS, BOND_SETS,
                  {"budget_existing": 6, "budget_effect": 8, "effects": ["rolling_resistance", "bond_cohesion"]},
-                 parameters={"friction": [0.05, 1.0]})
+                 parameters={"friction": [0.05, 1.0]}, specimens=DATA_SPECIMENS)
     doc = _diagnose(tmp_path, case)
     assert doc["missing_effect"] == "bond_cohesion"
     assert doc["gap_after"] <= 0.3 * doc["gap_before"]

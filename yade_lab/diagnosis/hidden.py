@@ -25,40 +25,75 @@ KEEP_METADATA = ("experiment", "drainage", "confining_stress_kpa", "ocr", "norma
 
 def generate(experiment: str, card, conditions: list, out_dir: str, seed: int, quick: bool = True,
              sets: dict | None = None, store: str | None = None, jobs: int | None = None, every: int = 1,
-             points_at: list | None = None, log=print) -> list:
+             points_at: list | None = None, specimens: int = 1, log=print) -> list:
     """Simulate ``card`` under each condition (test-parameter dict) and write one CSV per condition.
 
     ``every``: keep every n-th point of the curve (and the last); ``points_at``: instead keep only
     the stress interpolated at these values of the loading axis (sparse data, e.g. [0.05]).
+    ``specimens``: repeat each test on that many packings (seeds seed, seed+1000, ...) and write the
+    mean curve (a laboratory's repeated tests: the packing scatter of the data falls as 1/sqrt(n)).
     Returns the CSV paths."""
+    if int(specimens) < 1:
+        raise ValueError(f"specimens must be at least 1, got {specimens}")
     exp = get_experiment(experiment)
     store = store or os.path.join(out_dir, ".runs")
-    specs = []
+    seeds = [int(seed) + 1000 * k for k in range(int(specimens))]
+    groups = []
     for cond in conditions:
         given = dict(exp.QUICK) if quick else {}
         given.update(sets or {})
         given.update(cond)
-        specs.append(RunSpec(experiment, card.to_dict(), validate_params(exp.PARAMS, given), int(seed)))
-    recs = run_batch(specs, store, jobs=jobs, cache_dir=os.path.join(store, ".specimens"), log=log)
+        params = validate_params(exp.PARAMS, given)
+        groups.append([RunSpec(experiment, card.to_dict(), params, s) for s in seeds])
+    recs = run_batch([s for g in groups for s in g], store, jobs=jobs, cache_dir=os.path.join(store, ".specimens"),
+                     log=log)
     paths = []
     os.makedirs(out_dir, exist_ok=True)
-    for spec in specs:
-        rec = next(r for r in recs if r["run_id"] == spec.run_id)
-        if rec["status"] != "completed":
-            raise RuntimeError(f"generating hidden-effect data: run {label_of(spec)} {rec['status']}: {rec.get('cause')}")
-        curve = exp.to_curve(read_run(rec["path"]))
-        curve = strip(curve, every=every, points_at=points_at)
-        path = os.path.join(out_dir, f"{label_of(spec)}.csv")
+    for group in groups:
+        curves = []
+        for spec in group:
+            rec = next(r for r in recs if r["run_id"] == spec.run_id)
+            if rec["status"] != "completed":
+                raise RuntimeError(f"generating hidden-effect data: run {label_of(spec)} {rec['status']}: "
+                                   f"{rec.get('cause')}")
+            curves.append(exp.to_curve(read_run(rec["path"])))
+        curve = strip(mean_curve(curves), every=every, points_at=points_at)
+        path = os.path.join(out_dir, f"{label_of(group[0])}.csv")
         write_curve(path, curve)
         paths.append(path)
     return paths
+
+
+def _x_column(cols) -> str:
+    return next(c for c in ("axial_strain", "shear_strain", "major_strain", "shear_displacement_mm") if c in cols)
+
+
+def mean_curve(curves: list) -> Curve:
+    """The pointwise mean of curves of one test on several packings, on the first curve's loading axis
+    (each other curve interpolated linearly there; the axis is made monotone first)."""
+    if len(curves) == 1:
+        return curves[0]
+    first = curves[0]
+    xcol = _x_column(first.columns)
+    x = np.maximum.accumulate(np.asarray(first.columns[xcol], float))
+    cols = {}
+    for k in first.columns:
+        if k == xcol:
+            cols[k] = np.asarray(first.columns[k], float)
+            continue
+        stack = []
+        for c in curves:
+            xc = np.maximum.accumulate(np.asarray(c.columns[xcol], float))
+            stack.append(np.interp(x, xc, np.asarray(c.columns[k], float)))
+        cols[k] = np.mean(stack, axis=0)
+    return Curve(kind=first.kind, metadata=dict(first.metadata), columns=cols, source=first.source)
 
 
 def strip(curve: Curve, every: int = 1, points_at: list | None = None) -> Curve:
     """The curve without origin metadata, optionally thinned or reduced to points."""
     meta = {k: v for k, v in curve.metadata.items() if k in KEEP_METADATA}
     cols = {k: np.asarray(v, float) for k, v in curve.columns.items()}
-    xcol = next(c for c in ("axial_strain", "shear_strain", "major_strain", "shear_displacement_mm") if c in cols)
+    xcol = _x_column(cols)
     if points_at:
         x = np.maximum.accumulate(cols[xcol])
         cols = {k: np.array([float(np.interp(p, x, v)) if k != xcol else float(p) for p in points_at])
