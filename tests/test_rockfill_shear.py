@@ -170,3 +170,47 @@ def test_oversize_time_step_refused(tmp_path):
     with pytest.raises(RunFailed) as err:
         exp.simulate(load_card(CARD), params, 7, cache_dir=str(tmp_path))
     assert err.value.cause == "timestep_beyond_stable" and "timestep_safety" in str(err.value)
+
+
+# ---- staged compression (no YADE: the paths and the run order; YADE: the cache) ------------------------
+def test_compression_path_and_run_order():
+    from yade_lab.engine.directshear import compression_path
+    from yade_lab.experiments import rockfill_shear as exp
+    from yade_lab.lab import build_specs
+    from yade_lab.spec import validate_params
+    p = validate_params(exp.PARAMS, {"normal_stress_kpa": 75})
+    assert compression_path(p) == (75.0,)  # default: straight from the deposit
+    p = validate_params(exp.PARAMS, {"normal_stress_kpa": 100, "consolidation_stages_kpa": "75 50 100 150"})
+    assert compression_path(p) == (50.0, 75.0, 100.0)  # stages below sigma_n, increasing, then sigma_n
+    assert compression_path(dict(p, normal_stress_kpa=40.0)) == (40.0,)
+    assert validate_params(exp.PARAMS, {"consolidation_stages_kpa": 50})["consolidation_stages_kpa"] == (50.0,)
+    specs = build_specs("rockfill-shear", quick=True)
+    assert [compression_path(s.params) for s in specs] == [(50.0,), (50.0, 75.0), (100.0,)]
+    # 75 kPa first (it builds the 50-kPa stage), then 100 kPa beside it, then 50 kPa (finds its stage cached)
+    assert [s.params["normal_stress_kpa"] for s in exp.run_order(specs)] == [75.0, 100.0, 50.0]
+
+
+@pytest.mark.yade
+def test_staged_compression_cached_and_bitwise(tiny_runs):
+    """deposit -> 50 -> 75 kPa: each stage cached; the same test again and a 50-kPa test start from the cache,
+    and the cached continuation is the computed one bit for bit (one thread)."""
+    from yade_lab.cards import load_card
+    from yade_lab.experiments import rockfill_shear as exp
+    from yade_lab.spec import validate_params
+    card = load_card(CARD)
+    short = dict(TINY, shear_strain_max=0.01, records=8, consolidation_stages_kpa="50")
+    params = validate_params(exp.PARAMS, short)
+    a = exp.simulate(card, params, 7, cache_dir=tiny_runs[0]["_cache"])
+    st = a["info"]["compression_stages"]
+    assert [(s["stage_kpa"], s["cached"]) for s in st] == [(50.0, False), (75.0, False)]
+    assert st[1]["porosity"] < st[0]["porosity"]  # monotonic loading compacts
+    assert a["checks"]["servo"]["ok"] and a["info"]["stage_steps"]["compress"] == st[0]["steps"] + st[1]["steps"]
+    b = exp.simulate(card, params, 7, cache_dir=tiny_runs[0]["_cache"])
+    assert [s["cached"] for s in b["info"]["compression_stages"]] == [True, True]
+    assert b["info"]["stage_steps"]["compress_computed"] == 0
+    for key in ("shear_stress", "normal_stress", "normal_displacement"):
+        assert np.array_equal(a["series"][key], b["series"][key]), key
+    c = exp.simulate(card, validate_params(exp.PARAMS, dict(short, normal_stress_kpa=50.0)), 7,
+                     cache_dir=tiny_runs[0]["_cache"])
+    assert [(s["stage_kpa"], s["cached"]) for s in c["info"]["compression_stages"]] == [(50.0, True)]
+    assert c["checks"]["normal_stress_held"]["ok"] and b["checks"]["normal_stress_held"]["ok"]

@@ -95,10 +95,11 @@ def bench_clay(out_dir, quick=False) -> dict:
 
 def bench_rockfill(out_dir, quick=False) -> dict:
     """The full rockfill series (3 normal stresses on one deposited specimen, 2 one-thread jobs) from an
-    empty cache, and the lab/bare throughput ratio measured in the same run: the 100 kPa test runs alone
-    in the series' second round, and the bare loop (same deposited specimen, compression, engines and
-    shear boundary, one ``O.run``) is started on the free core as soon as the other job of the first
-    round has finished, so lab and bare step side by side under the same load (no third process)."""
+    empty cache, and the lab/bare throughput ratio measured in the same run: the runs go in the experiment's
+    ``run_order`` (75 kPa on one worker; 100 then 50 kPa on the other), and the bare loop (the 100 kPa test's
+    cached compressed specimen, same engines and shear boundary, one ``O.run``) is started on the worker that
+    frees first once every run has started, so it steps beside the last lab run as the 100 kPa lab run
+    stepped beside the 75 kPa one (two jobs at a time throughout, no third process)."""
     from .cards import validate_card
     from .engine.directshear import expected_shear_steps
     from .lab import build_specs, run_series
@@ -143,6 +144,8 @@ def bench_rockfill(out_dir, quick=False) -> dict:
             r["stage_wall_time_s"] = rr.provenance.get("stage_wall_time_s")
             r["stage_steps"] = rr.provenance.get("stage_steps")
             r["porosity_at_shear_start"] = rr.provenance.get("porosity_at_shear_start")
+            r["compression_stages"] = [{k: st.get(k) for k in ("stage_kpa", "steps", "cached", "wall_time_s", "porosity")}
+                                       for st in rr.provenance.get("compression_stages") or []]
         prep = res.provenance["preparation"] if res else {}
         # the series itself is the paper-size result (make rockfill-shear runs the same specs): keep it
         keep = os.path.join(out_dir, "rockfill-shear-series")

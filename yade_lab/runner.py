@@ -165,6 +165,9 @@ def run_batch(specs: list, out_dir: str, jobs: int | None = None, cache_dir: str
         elif spec.run_id not in queued:  # the same spec twice runs once (two attempts never share files)
             queued.add(spec.run_id)
             todo.append(spec)
+    order = getattr(get_experiment(todo[0].experiment), "run_order", None) if todo else None
+    if order is not None and len({s.experiment for s in todo}) == 1:
+        todo = list(order(todo))  # an experiment may order its runs (e.g. so that they find shared stages cached)
     if prepare_first and todo:
         # every spec sharing a specimen finds it in the cache: prepare each distinct one once, in parallel
         seen = {}

@@ -43,6 +43,8 @@ def validate_params(schema: dict, given: dict, source: str = "<parameters>") -> 
         elif rule.kind == "floats":
             if isinstance(value, str):
                 value = [v for v in value.replace(",", " ").split() if v]
+            elif isinstance(value, (int, float)) and not isinstance(value, bool):
+                value = [value]  # one number (e.g. a batch table cell)
             if not isinstance(value, (list, tuple)) or not value:
                 raise LabInputError(source, key, f"must be a non-empty list of numbers in {rule.unit}")
             value = tuple(_number(source, key, v, rule) for v in value)

@@ -82,6 +82,16 @@ COMPRESSION_BAND = 0.0
 SEGMENTS = 48  # facets around a ring (flat facets: effective radius D/2 cos(pi/48) = 0.998 D/2)
 
 
+def run_steps(n: int) -> None:
+    """Advance the scene ``n`` steps with ``O.step()`` in the calling thread. ``O.run(n, True)`` hands the loop to
+    YADE's simulation thread and waits for it: measured on the quick box, 50 x ``O.run(20, True)`` took 2.01 s
+    where one ``O.run(1000, True)`` and 1,000 x ``O.step()`` took 1.69-1.74 s (the shear loop's servo chunks lost
+    ~15 % to it)."""
+    step = load_yade().O.step
+    for _ in range(int(n)):
+        step()
+
+
 def box_geometry(params) -> dict:
     s = float(params["box_scale"])
     d, hl, hu = params["box_diameter"] * s, params["lower_height"] * s, params["upper_height"] * s
@@ -321,7 +331,7 @@ def _deposit(card, params, seed, rho, log):
     ratio_tol = params["deposition_kinetic_ratio"]
     chunk = 250
     while True:
-        O.run(chunk, True)
+        run_steps(chunk)
         check_finite("deposit")
         ub = Y.utils.unbalancedForce()
         ke = Y.utils.kineticEnergy()
@@ -399,7 +409,7 @@ def _servo_stage(box, target, params, v_max, log, stage="compress"):
     while True:
         e = (target - box.normal_stress()) / target
         box.set_top_velocity(box.compression_velocity(e, target, chunk, gain, v_max))
-        O.run(chunk, True)
+        run_steps(chunk)
         check_finite(stage, energy_scale=target * box.geo["area"] * box.geo["height"])
         s = box.normal_stress()
         z = box.top_z()
@@ -421,6 +431,115 @@ def _servo_stage(box, target, params, v_max, log, stage="compress"):
         if log and (O.iter - start) % (chunk * 25) == 0:
             log(f"  {stage}: step {O.iter - start}, sigma_n {s / 1e3:.2f} kPa, error {err:.3f}, "
                 f"moved {moved:.2e} m, unbalanced {ub:.3f}")
+
+
+#: test parameters that only act in the shear stage: they do not change a compressed specimen
+SHEAR_ONLY_KEYS = ("tag", "normal_stress_kpa", "consolidation_stages_kpa", "shear_strain_max", "inertial_number",
+                   "shear_band_thickness", "records", "normal_stress_tolerance", "servo_integral",
+                   "quasi_static_unbalanced", "checkpoint_every")
+COMPRESSION_VERSION = 1
+
+
+def compression_path(params) -> tuple:
+    """Normal stresses (kPa) the specimen of a test is compressed through, ending at ``normal_stress_kpa``: every
+    ``consolidation_stages_kpa`` below it, then itself (monotonic loading, the top disk servoed to each in turn)."""
+    s = float(params["normal_stress_kpa"])
+    return tuple(sorted({float(x) for x in params["consolidation_stages_kpa"]
+                         if 0.0 < float(x) < s * (1 - 1e-9)})) + (s,)
+
+
+def _stage_key(card, params, seed, path) -> str:
+    keep = {k: v for k, v in params.items() if k not in SHEAR_ONLY_KEYS}
+    blob = canonical_json({"prep": _prep_key(card, params, seed), "card": card.to_dict(), "params": keep,
+                           "path_kpa": list(path), "yade": yade_version(), "version": COMPRESSION_VERSION})
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _stage_files(cache_dir, key):
+    base = os.path.join(cache_dir, f"rockfill-compressed-{key}")
+    return base + ".yade", base + ".json"
+
+
+def _load_stage(path):
+    """Load a saved compressed state and run one step at rest: a saved scene keeps no forces, and the servo and
+    the first record read the top disk's force (both the test that computed the stage and the tests that find
+    it cached continue this way)."""
+    O = load_yade().O
+    O.reset()
+    O.load(path)
+    run_steps(1)
+
+
+def compressed_specimen(card, params, seed, cache_dir=None, log=None, upto=None):
+    """The specimen compressed along ``compression_path(params)`` (or its first ``upto`` stages): the scene is
+    left in ``O``; returns (box, deposition info, list of stage infos).
+
+    Each stage's end state is cached in ``cache_dir`` (uncompressed ``O.save`` + JSON, keyed by the deposited
+    specimen, the whole card, every parameter acting before the shear and the path up to that stage), and the
+    run continues from the saved file itself, so a test that finds a stage cached and one that computed it
+    continue from the same state bit for bit (on one thread). A series (50, 75, 100 kPa with the default stages)
+    compresses once: deposit -> 50 (cached), -> 75 (cached), -> 100."""
+    Y = load_yade()
+    O = Y.O
+    path = compression_path(params)
+    if upto is not None:
+        path = path[:max(1, int(upto))]
+    keys = [_stage_key(card, params, seed, path[:j + 1]) for j in range(len(path))]
+    start, meta = -1, None
+    if cache_dir:
+        for j in reversed(range(len(path))):
+            scene, mfile = _stage_files(cache_dir, keys[j])
+            if os.path.exists(scene) and os.path.exists(mfile):
+                with open(mfile) as fh:
+                    meta = json.load(fh)
+                start = j
+                break
+    r = radius_of(card)
+    d = 2 * r
+    if start >= 0:
+        _load_stage(_stage_files(cache_dir, keys[start])[0])
+        box = ShearBox.from_ids(card, params, meta["ids"])
+        prep, stages = dict(meta["prep"], cached=True), [dict(st, cached=True) for st in meta["stages"]]
+        if log:
+            log(f"  compressed specimen at {path[start]:g} kPa from the cache ({keys[start]})")
+    else:
+        centres, prep = prepare(card, params, seed, cache_dir, log)
+        box = _build_compression_scene(card, params, centres, prep["density"])
+        stages = []
+    rho = prep["density"]
+    for j in range(start + 1, len(path)):
+        t0 = time.perf_counter()
+        it0 = O.iter
+        sigma = path[j] * 1e3
+        v_max = shear_rate_for_inertial_number(params["prepare_inertial_number"], d, rho, sigma) * box.geo["height"]
+        if j == 0:
+            # first bring the top disk down onto the specimen surface at v_max (no servo needed in free flight)
+            surface = prep["surface_height_m"] + 0.5 * r
+            if box.top_z() > surface:
+                box.set_top_velocity(-v_max)
+                run_steps(max(1, int((box.top_z() - surface) / v_max / O.dt)))
+        conv = _servo_stage(box, sigma, params, v_max, log, stage=f"compress {path[j]:g} kPa")
+        h = box.top_z()
+        st = dict(conv, stage_kpa=path[j], steps=O.iter - it0, height_m=h,
+                  porosity=1.0 - box.solid_volume() / (box.geo["area"] * h), cached=False)
+        if cache_dir:
+            os.makedirs(cache_dir, exist_ok=True)
+            scene, mfile = _stage_files(cache_dir, keys[j])
+            tmp = scene + f".{os.getpid()}.part.yade"
+            O.save(tmp)
+            os.replace(tmp, scene)
+            st["wall_time_s"] = time.perf_counter() - t0
+            from ..fileio import atomic_write_json
+            atomic_write_json(mfile, {"key": keys[j], "path_kpa": list(path[:j + 1]), "ids": box.ids(), "prep": prep,
+                                      "stages": stages + [st]})
+            _load_stage(scene)  # continue from the file, as a test that finds this stage cached does
+        else:
+            st["wall_time_s"] = time.perf_counter() - t0
+        stages.append(st)
+        if log:
+            log(f"  compressed to {path[j]:g} kPa: {st['steps']} steps, {st['wall_time_s']:.1f} s, porosity "
+                f"{st['porosity']:.4f}")
+    return box, prep, stages
 
 
 def _build_compression_scene(card, params, centres, rho):
@@ -452,21 +571,13 @@ def run_direct_shear(card, params, seed, cache_dir=None, log=None, checkpoint_di
     d = 2 * r
     sigma = params["normal_stress_kpa"] * 1e3
     if state is None:
-        watch.start("deposit")
-        centres, prep = prepare(card, params, seed, cache_dir, log)
-        rho = prep["density"]
         watch.start("compress")
         t_compress = time.perf_counter()
-        box = _build_compression_scene(card, params, centres, rho)
+        box, prep, stages = compressed_specimen(card, params, seed, cache_dir, log)
+        rho = prep["density"]
         geo = box.geo
-        rate_prep = shear_rate_for_inertial_number(params["prepare_inertial_number"], d, rho, sigma)
-        v_max = rate_prep * geo["height"]
-        # first bring the top disk down onto the specimen surface at v_max (no servo needed in free flight)
-        surface = prep["surface_height_m"] + 0.5 * r
-        if box.top_z() > surface:
-            box.set_top_velocity(-v_max)
-            O.run(max(1, int((box.top_z() - surface) / v_max / O.dt)), True)
-        conv = _servo_stage(box, sigma, params, v_max, log)
+        conv = stages[-1]
+        v_max = shear_rate_for_inertial_number(params["prepare_inertial_number"], d, rho, sigma) * geo["height"]
         h0 = box.top_z()
         porosity = 1.0 - box.solid_volume() / (geo["area"] * h0)
         overburden = (1 - porosity) * rho * GRAVITY * max(h0 - geo["lower_height"], 0.0)
@@ -478,8 +589,12 @@ def run_direct_shear(card, params, seed, cache_dir=None, log=None, checkpoint_di
         box.set_lower_velocity(v)
         state = {"prep": prep, "conv": conv, "h0": h0, "porosity": porosity, "overburden": overburden,
                  "v": v, "L": L, "v_max": v_max, "x0": x0, "it0": O.iter, "k": 0, "rows": [], "v_integral": 0.0,
-                 "ids": box.ids(), "stage_steps": {"deposit": prep["steps"], "compress": conv["steps"]},
-                 "shear_wall": 0.0, "resumed": 0, "compress_wall": time.perf_counter() - t_compress,
+                 "ids": box.ids(), "stages": stages,
+                 "stage_steps": {"deposit": prep["steps"], "compress": sum(st["steps"] for st in stages),
+                                 "compress_computed": sum(st["steps"] for st in stages if not st["cached"])},
+                 "shear_wall": 0.0, "resumed": 0,
+                 "compress_wall": time.perf_counter() - t_compress - (
+                     prep.get("wall_time_s") or 0.0 if not prep.get("cached") else 0.0),
                  "deposit_wall": prep.get("wall_time_s") if not prep.get("cached") else 0.0}
         resumed = False
     else:
@@ -537,7 +652,7 @@ def run_direct_shear(card, params, seed, cache_dir=None, log=None, checkpoint_di
                              shear_wall=state["shear_wall"] + time.perf_counter() - t0)
                 ckpt.save(state, "compressed" if k == 0 else f"shear {u / D:.4f}")
                 t0 = time.perf_counter()
-        O.run(n, True)
+        run_steps(n)
         check_finite("shear", quasi_static=True, energy_scale=sigma * geo["area"] * geo["height"])
         k += 1
     box.set_lower_velocity(0.0)
@@ -563,6 +678,8 @@ def run_direct_shear(card, params, seed, cache_dir=None, log=None, checkpoint_di
             "critical_timestep_s": _critical_timestep(card, rho),
             "shear_velocity_m_per_s": v, "shear_rate_per_s": v / L, "shear_rate_length_scale_m": L,
             "servo_max_velocity_m_per_s": v_max, "compression": conv, "stage_steps": steps,
+            "compression_path_kpa": [st["stage_kpa"] for st in state.get("stages", [])],
+            "compression_stages": state.get("stages", []),
             "stage_wall_time_s": stages, "overburden_at_shear_plane_kpa": state["overburden"] / 1e3,
             "solid_fraction_at_shear_start": 1.0 - state["porosity"],
             "shear_particle_steps_per_s": n_sph * steps["shear"] / max(wall, 1e-9),
@@ -582,22 +699,16 @@ def expected_shear_steps(card, params) -> int:
 
 
 def bare_shear_throughput(card, params, seed, cache_dir, steps: int) -> dict:
-    """A bare YADE loop on the lab's deposited specimen with the same engines and shear boundary: the
-    compression (as the lab does it), then one ``O.run(steps, True)`` with the lower half moving and the
-    top disk at rest (no lab code in or between steps). Returns particle-steps per second."""
+    """A bare YADE loop on the lab's compressed specimen (``compressed_specimen``: from the cache the lab's runs
+    filled, else compressed here as the lab does it) with the same engines and shear boundary, then one
+    ``O.run(steps, True)`` with the lower half moving and the top disk at rest (no lab code in or between
+    steps). Returns particle-steps per second."""
     Y = load_yade()
     O = Y.O
-    centres, prep = prepare(card, params, seed, cache_dir)
+    box, prep, _ = compressed_specimen(card, params, seed, cache_dir)
     rho = prep["density"]
     d = 2 * radius_of(card)
     sigma = params["normal_stress_kpa"] * 1e3
-    box = _build_compression_scene(card, params, centres, rho)
-    v_max = shear_rate_for_inertial_number(params["prepare_inertial_number"], d, rho, sigma) * box.geo["height"]
-    surface = prep["surface_height_m"] + 0.5 * radius_of(card)
-    if box.top_z() > surface:
-        box.set_top_velocity(-v_max)
-        O.run(max(1, int((box.top_z() - surface) / v_max / O.dt)), True)
-    _servo_stage(box, sigma, params, v_max, None)
     [e for e in O.engines if isinstance(e, Y.NewtonIntegrator)][0].damping = card["damping"]
     rate = shear_rate_for_inertial_number(params["inertial_number"], d, rho, sigma)
     box.set_lower_velocity(rate * params["shear_band_thickness"] * d)

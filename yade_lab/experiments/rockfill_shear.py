@@ -78,6 +78,11 @@ PARAMS = {
     "prepare_damping": Param(0.3, "-", "local damping during deposition and compression only (a numerical "
                                        "device to reach equilibrium; shear uses the card's damping)",
                              minimum=0.0, maximum=0.99),
+    "consolidation_stages_kpa": Param((0.0,), "kPa", "normal stresses the compression passes through on its way "
+                                      "to normal_stress_kpa (those below it, in increasing order: monotonic "
+                                      "loading); each stage's end state is cached, so a test sharing a stage with "
+                                      "another starts from it (0 = none: compressed straight from the deposit)",
+                                      minimum=0.0, maximum=1e5, kind="floats"),
 }
 
 #: a ~1,000-sphere box (half size) that runs in about a minute on one core
@@ -88,7 +93,11 @@ PREPARATION_KEYS = ("n_particles", "reference_particles", "box_diameter", "upper
                     "prepare_damping", "deposition_unbalanced", "deposition_kinetic_ratio", "servo_step_budget",
                     "allow_unstable_timestep")
 
-SERIES = [{"normal_stress_kpa": 50.0}, {"normal_stress_kpa": 75.0}, {"normal_stress_kpa": 100.0}]
+#: the 75-kPa test is compressed through the 50-kPa state (cached by whichever test reaches it first), the 100-kPa
+#: test straight from the deposit: on two workers the chains deposit -> 50 -> 75 and deposit -> 100 -> (50 from
+#: the cache) run side by side (docs/rockfill.md, "Speed")
+SERIES = [{"normal_stress_kpa": 50.0}, {"normal_stress_kpa": 75.0, "consolidation_stages_kpa": (50.0,)},
+          {"normal_stress_kpa": 100.0}]
 #: Table 4: shear strength (kPa) at 5 % shear strain
 PAPER = {"normal_stress_kpa": [50.0, 75.0, 100.0],
          "measured_kpa": [61.0, 70.2, 87.6],
@@ -110,6 +119,24 @@ def prepare(card, params, seed, cache_dir=None, log=None):
     from ..engine.directshear import prepare as prep
     _, info = prep(card, params, seed, cache_dir, log)
     return info
+
+
+def run_order(specs):
+    """Order of a batch's runs: first the test with the longest compression path (it computes and caches its
+    stages), then the tests that share none of its stresses (they run beside it), then those that do (they find
+    the stages cached). The series on two workers: 75 kPa (deposit -> 50 -> 75) on one, 100 kPa then 50 kPa
+    (the 50-kPa state cached by the first) on the other."""
+    from ..engine.directshear import compression_path
+    specs = list(specs)
+    if len(specs) < 2:
+        return specs
+    paths = [compression_path(s.params) for s in specs]
+    first = max(range(len(specs)), key=lambda i: len(paths[i]))
+    shared = set(paths[first])
+
+    def rank(i):
+        return 0 if i == first else (2 if set(paths[i]) <= shared else 1)
+    return [specs[i] for i in sorted(range(len(specs)), key=rank)]
 
 
 def to_curve(result):
