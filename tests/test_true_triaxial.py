@@ -84,6 +84,8 @@ def test_crushing_strength_size_effect_and_fragment_volume():
     u = math.exp(-1.0)  # (-ln u)^(1/m) = 1: the characteristic strength
     assert tt.crush_strength_of(0.014, params, u) == pytest.approx(15e6)
     assert tt.crush_strength_of(0.028, params, u) == pytest.approx(15e6 / 2)  # ~ d^(-3/m) = d^-1
+    # the default: 4 x the Table 1 tensile strength, a survival probability exp(-(s / s0)^m (d / d0)^3)
+    assert tt.PARAMS["crush_strength"].default == pytest.approx(4 * 15e6)
     r = 0.01
     assert 2 * tt.fragment_radius(r) ** 3 == pytest.approx(r ** 3, rel=1e-14)
 
@@ -190,6 +192,25 @@ def test_crushing_conserves_mass_and_solid_volume(cache):
     assert np.all(np.abs(s["mass_change"]) < 1e-12)
     # while fragments grow the geometric solid volume is short, never in excess
     assert np.all(s["solid_volume_change"] <= 1e-12)
+
+
+@pytest.mark.yade
+def test_walled_box_holds_p_and_b_and_wall_stress_matches_contact_stress(cache):
+    from yade_lab.cards import load_card
+    card = load_card(CARD)
+    assert card["wall_friction"] == 0.0  # frictionless walls (Table 1)
+    for b in (0.0, 1.0):
+        r = _run(card, b=b, specimen="walls")
+        chk = r["checks"]["stress_path"]
+        assert chk["ok"], chk
+        wall = r["checks"]["wall_vs_contact_stress"]
+        assert wall["ok"] and wall["max_relative_difference"] <= 0.05, wall
+        assert r["checks"]["quasi_static"]["ok"]
+        assert r["info"]["boundary"] == "walls"
+        s = r["series"]
+        assert s["q"][1:].max() > 0.5 * 1.6e6
+        other = s["sigma_2"] - s["sigma_3"] if b == 0.0 else s["sigma_1"] - s["sigma_2"]
+        assert np.max(np.abs(other[1:]) / s["q"][1:]) < 0.08  # axisymmetric within the wall servo's noise
 
 
 @pytest.mark.yade

@@ -34,7 +34,7 @@ import numpy as np
 
 from . import load_yade, yade_version
 from .common import Stopwatch, check_finite, inertial_number, mat3_to_np, shear_rate_for_inertial_number
-from .contact import add_dyads, dyad_geometry, interaction_loop, make_particle_material
+from .contact import add_dyads, dyad_geometry, interaction_loop, make_particle_material, make_wall_material
 from ..errors import RunFailed
 from ..experiments.true_triaxial import (BASE_PREPARATION_KEYS, PREPARATION_KEYS, check_stress_path,
                                          path_feed_forward,
@@ -42,7 +42,8 @@ from ..experiments.true_triaxial import (BASE_PREPARATION_KEYS, PREPARATION_KEYS
                                          stress_path_goals)
 from ..spec import canonical_json
 
-PREP_VERSION = 2
+PREP_VERSION = 3
+N_WALLS = 6  # walled box: x-, x+, y-, y+, z-, z+ (utils.aabbWalls order, TriaxialStressController's default ids)
 CHUNK = 200  # steps between servo convergence checks
 GEOMETRY_CARD_KEYS = ("diameter", "size_ratio", "density", "bulk_density", "stiffness", "stiffness_ratio",
                       "particle_shape", "clump_aspect_ratio")
@@ -85,8 +86,33 @@ def _density(card) -> float:
 
 
 def _particles(O):
-    """Bodies standing for particles: spheres that are not clump members, and clumps."""
-    return [b for b in O.bodies if b is not None and (b.isClump or not b.isClumpMember)]
+    """Bodies standing for particles: spheres that are not clump members, and clumps (not the walls)."""
+    return [b for b in O.bodies if b is not None and (b.isClump or (not b.isClumpMember and b.id >= _first_particle(O)))]
+
+
+def _first_particle(O):
+    """Id of the first particle: the walled box's 6 walls come first."""
+    return 0 if O.periodic else N_WALLS
+
+
+def _wall_ctrl(O):
+    return [e for e in O.engines if e.label == "wallservo"][0]
+
+
+def _dims(O) -> np.ndarray:
+    """Specimen dimensions (m) on x, y, z: the periodic cell, or the walled box between the walls' inner faces
+    (as TriaxialStressController's width, height, depth, read from the wall positions so that it holds right
+    after loading a saved scene)."""
+    if O.periodic:
+        h = O.cell.hSize
+        return np.array([h[0, 0], h[1, 1], h[2, 2]])
+    t = _wall_ctrl(O).thickness
+    pos = [O.bodies[i].state.pos for i in range(N_WALLS)]
+    return np.array([pos[2 * a + 1][a] - pos[2 * a][a] - t for a in range(3)])
+
+
+def _volume(O) -> float:
+    return float(O.cell.volume) if O.periodic else float(np.prod(_dims(O)))
 
 
 def solid_volume(O, density) -> dict:
@@ -109,8 +135,9 @@ def critical_timestep(card, density, d_smallest, d_mean, d_max) -> float:
 
 
 def contact_normals(O) -> np.ndarray:
-    """Unit normals of the real particle contacts."""
-    return np.array([list(i.geom.normal) for i in O.interactions if i.isReal])
+    """Unit normals of the real particle-particle contacts (not the walls')."""
+    first = _first_particle(O)
+    return np.array([list(i.geom.normal) for i in O.interactions if i.isReal and min(i.id1, i.id2) >= first])
 
 
 def fabric(O) -> dict:
@@ -139,18 +166,25 @@ def _build_scene(card, params, seed):
         grow = rc + 0.5 * sc
     vs = n * math.pi / 6.0 * psd_mean_cube(d_min, d_max)
     side = (vs * grow ** 3 / params["cloud_solid_fraction"]) ** (1.0 / 3.0)
-    O.periodic = True
-    O.cell.hSize = Y.Matrix3(side, 0, 0, 0, side, 0, 0, 0, side)
+    periodic = params["specimen"] == "periodic"
+    prep_card = card.with_values(friction=0.0, rolling_resistance=0.0)
+    if periodic:
+        O.periodic = True
+        O.cell.hSize = Y.Matrix3(side, 0, 0, 0, side, 0, 0, 0, side)
+    else:  # frictionless walls (Table 1: particle/wall friction 0), first in the body list
+        wmat = make_wall_material(card.with_values(wall_friction=float(card["wall_friction"])))
+        O.materials.append(wmat)
+        O.bodies.append(Y.utils.aabbWalls([Y.Vector3(0, 0, 0), Y.Vector3(side, side, side)], thickness=0.1 * side,
+                                          material=wmat))
     sp = Y.pack.SpherePack()
     if d_max > d_min * (1 + 1e-9):
         got = sp.makeCloud((0, 0, 0), (side, side, side), num=n, psdSizes=[d_min * grow, d_max * grow],
-                           psdCumm=[0.0, 1.0], distributeMass=True, periodic=True, seed=seed)
+                           psdCumm=[0.0, 1.0], distributeMass=True, periodic=periodic, seed=seed)
     else:
         got = sp.makeCloud((0, 0, 0), (side, side, side), rMean=0.5 * d_min * grow, rRelFuzz=0.0, num=n,
-                           periodic=True, seed=seed)
+                           periodic=periodic, seed=seed)
     if got != n:
         raise RunFailed("generation_failed", f"makeCloud placed {got} of {n} particles: lower cloud_solid_fraction")
-    prep_card = card.with_values(friction=0.0, rolling_resistance=0.0)
     mat = make_particle_material(prep_card, rho, 0.5 * d_mean)
     O.materials.append(mat)
     if clumps:
@@ -159,17 +193,21 @@ def _build_scene(card, params, seed):
             add_dyads([c], r / grow, card["clump_aspect_ratio"], mat, rng)
     else:
         sp.toSimulation(material=mat)
-    O.engines = [Y.ForceResetter(),
-                 Y.InsertionSortCollider([Y.Bo1_Sphere_Aabb()], label="collider"),
-                 interaction_loop(card),
-                 Y.NewtonIntegrator(damping=params["prepare_damping"], label="newton")]
+    engines = [Y.ForceResetter(),
+               Y.InsertionSortCollider([Y.Bo1_Sphere_Aabb()] + ([] if periodic else [Y.Bo1_Box_Aabb()]),
+                                       label="collider"),
+               interaction_loop(card)]
+    if not periodic:  # three independent axes, each stress- or strain-controlled (stressMask bits x, y, z)
+        engines.append(Y.TriaxialStressController(label="wallservo", internalCompaction=False, stressMask=7,
+                                                  thickness=0.1 * side, stressDamping=0.25, strainDamping=0.0,
+                                                  computeStressStrainInterval=1,
+                                                  goal1=0.0, goal2=0.0, goal3=0.0, max_vel=0.0))
+    O.engines = engines + [Y.NewtonIntegrator(damping=params["prepare_damping"], label="newton")]
     d_small = d_min
     if clumps:
         d_small = 2 * dyad_geometry(math.pi / 6 * d_min ** 3, card["clump_aspect_ratio"])[0]
-    if params["crushing"]:
-        d_small = min(d_small, params["crush_min_diameter"])
     dt_crit = critical_timestep(card, rho, d_small, d_mean, d_max)
-    O.dt = params["timestep_safety"] * dt_crit
+    O.dt = params["prepare_timestep_safety"] * dt_crit  # frictionless compression; hydrostatic and shear: timestep_safety
     return {"density": rho, "d_min_m": d_min, "d_max_m": d_max, "d_mean_m": d_mean, "dt_critical_s": dt_crit,
             "cloud_side_m": side}
 
@@ -195,11 +233,12 @@ def _strip_servo(O):
     """The cached scene holds no servo (its PyRunner calls an object of this process): cell at rest."""
     Y = load_yade()
     O.engines = [e for e in O.engines if e.label != "cellservo"]
-    O.cell.velGrad = Y.Matrix3(0, 0, 0, 0, 0, 0, 0, 0, 0)
+    if O.periodic:
+        O.cell.velGrad = Y.Matrix3(0, 0, 0, 0, 0, 0, 0, 0, 0)
 
 
 def _void_ratio(O, density):
-    return O.cell.volume / solid_volume(O, density)["by_mass_m3"] - 1.0
+    return _volume(O) / solid_volume(O, density)["by_mass_m3"] - 1.0
 
 
 def prepare(card, params, seed, cache_dir, log=None) -> dict:
@@ -226,14 +265,15 @@ def _prepared(card, params, seed, cache_dir, log=None):
         base = _base_specimen(card, params, seed, cache_dir, log)
         t0 = time.perf_counter()
         rho = base["density"]
+        O.dt = params["timestep_safety"] * base["dt_critical_s"]
         switch = _switch_on_friction(card, rho)
         p = params["mean_stress_kpa"] * 1e3
         max_rate = shear_rate_for_inertial_number(params["prepare_inertial_number"], base["d_mean_m"], rho, p)
         it0 = O.iter
-        v0, p_start = O.cell.volume, float(np.mean(_stresses(O)))
+        v0, p_start = _volume(O), float(np.mean(_stresses(O)))
         conv = servo_hydrostatic(p, params, "hydrostatic", max_rate, card["stiffness"], 0.5 * base["d_mean_m"],
                                  rho, log)
-        conv["bulk_modulus_secant_kpa"] = (p - p_start) / max(math.log(v0 / O.cell.volume), 1e-12) / 1e3
+        conv["bulk_modulus_secant_kpa"] = (p - p_start) / max(math.log(v0 / _volume(O)), 1e-12) / 1e3
         info = dict(base)
         info.update({"key": pkey, "hydrostatic": {"steps": O.iter - it0, "wall_time_s": time.perf_counter() - t0,
                                                   "convergence": conv, "contacts": switch,
@@ -272,9 +312,9 @@ def _base_specimen(card, params, seed, cache_dir, log):
         conv = servo_hydrostatic(pressure, params, "prepare", max_rate, card["stiffness"], 0.5 * geo["d_mean_m"],
                                  rho, log)
         info = dict(geo)
-        info.update({"base_key": key, "dt_s": O.dt, "prepare": {"steps": O.iter, "convergence": conv,
+        info.update({"base_key": key, "dt_prepare_s": O.dt, "prepare": {"steps": O.iter, "convergence": conv,
                                                                 "wall_time_s": time.perf_counter() - t0},
-                     "particles": len(_particles(O)), "cell_side_m": float(O.cell.hSize[0, 0]),
+                     "particles": len(_particles(O)), "cell_side_m": float(_dims(O)[0]),
                      "void_ratio_frictionless": _void_ratio(O, rho), "fabric_frictionless": fabric(O),
                      "coordination_frictionless": float(Y.utils.avgNumInteractions()),
                      "solid_volume": solid_volume(O, rho)})
@@ -323,11 +363,19 @@ class CellServo:
         self.integral = np.zeros(3)
         self.last_stress = np.zeros(3)
         self.last_goal = np.zeros(3)
+        self.n_particles = 1
+        self.solid_volume = 0.0
+
+    def refresh(self, O):
+        """Particle count and solid volume (by mass, which crushing conserves) read once per scene: a pass over
+        the bodies in Python costs more than a step; ``Crusher`` calls this when the count changes."""
+        self.n_particles = max(1, len(_particles(O)))
+        self.solid_volume = solid_volume(O, self.density)["by_mass_m3"]
 
     def modulus(self, O):
         # coordination from YADE's C++ interaction count (utils.avgNumInteractions loops in Python: too slow here)
-        z = 2.0 * O.interactions.countReal() / max(1, particle_count_fast(O))
-        phi = solid_volume_fast(O, self.density) / O.cell.volume
+        z = 2.0 * O.interactions.countReal() / self.n_particles
+        phi = self.solid_volume / _volume(O)
         return max(z * phi * self.k / (4.0 * math.pi * self.radius), 1e-30)
 
     def __call__(self):
@@ -359,6 +407,7 @@ class CellServo:
         O = Y.O
         import __main__
         __main__._yade_lab_cell_servo = self
+        self.refresh(O)
         runners = [e for e in O.engines if e.label == "cellservo"]
         if runners:
             runners[0].iterPeriod = self.period
@@ -368,22 +417,52 @@ class CellServo:
         self()
 
 
-def solid_volume_fast(O, density):
-    """Solid volume (m3) by mass / density (cheap: one pass in Python over the bodies is avoided by caching)."""
-    key = (len(O.bodies), O.iter // 1000)
-    cache = getattr(solid_volume_fast, "_cache", None)
-    if cache is None or cache[0] != key:
-        solid_volume_fast._cache = (key, solid_volume(O, density)["by_mass_m3"])
-    return solid_volume_fast._cache[1]
+class WallServo:
+    """The walled box's boundary: YADE's TriaxialStressController with axis 1 (x) under strain control
+    (stressMask bit 0 off, goal1 = -rate, compression negative in YADE) and axes 2 (y) and 3 (z) under its own
+    stress servo (wall displacement from the stress error over the wall's contact stiffness, stressDamping 0.25);
+    every ``period`` steps a PyRunner moves the two stress goals along the constant-p, constant-b path from the
+    measured sigma_1 on the x walls. Frictionless walls (card wall_friction, Table 1: 0)."""
 
+    def __init__(self, goals, period, rate, max_rate, density):
+        self.goals = goals
+        self.period = int(period)
+        self.rate = float(rate)
+        self.max_rate = float(max_rate)
+        self.density = float(density)
+        self.n_particles = 1
+        self.solid_volume = 0.0
+        self.last_stress = np.zeros(3)
+        self.last_goal = np.zeros(3)
 
-def particle_count_fast(O):
-    """Number of particles (spheres that are not clump members, and clumps), recounted every 1000 steps."""
-    key = (len(O.bodies), O.iter // 1000)
-    cache = getattr(particle_count_fast, "_cache", None)
-    if cache is None or cache[0] != key:
-        particle_count_fast._cache = (key, len(_particles(O)))
-    return particle_count_fast._cache[1]
+    def refresh(self, O):
+        self.n_particles = max(1, len(_particles(O)))
+        self.solid_volume = solid_volume(O, self.density)["by_mass_m3"]
+
+    def __call__(self):
+        Y = load_yade()
+        O = Y.O
+        c = _wall_ctrl(O)
+        s = _stresses(O)
+        g = np.asarray(self.goals(s), float)
+        c.goal2, c.goal3 = -float(g[1]), -float(g[2])
+        self.last_stress, self.last_goal = s, g
+
+    def install(self):
+        Y = load_yade()
+        O = Y.O
+        import __main__
+        __main__._yade_lab_cell_servo = self
+        self.refresh(O)
+        c = _wall_ctrl(O)
+        c.stressMask = 6
+        c.computeStressStrainInterval = 1  # its wall stresses fresh at every goal update (YADE's default: every 10)
+        c.goal1 = -self.rate
+        c.max_vel = self.max_rate * float(max(_dims(O)))
+        O.engines = [e for e in O.engines if e.label != "cellservo"] + [
+            Y.PyRunner(iterPeriod=self.period, label="cellservo", command="_yade_lab_cell_servo()")]
+        O.run(1, True)  # the controller measures its wall stresses (not stored in a saved scene)
+        self()
 
 
 def servo_hydrostatic(pressure, params, stage, max_rate, k, radius, density, log=None):
@@ -391,21 +470,28 @@ def servo_hydrostatic(pressure, params, stage, max_rate, k, radius, density, log
     and the unbalanced force below unbalanced_tolerance. Returns the convergence record."""
     Y = load_yade()
     O = Y.O
-    servo = CellServo((True, True, True), lambda s: (pressure, pressure, pressure), max_rate,
-                      params["servo_tau_steps"], params["goal_period"], k, radius, density)
-    servo.install()
+    if O.periodic:
+        servo = CellServo((True, True, True), lambda s: (pressure, pressure, pressure), max_rate,
+                          params["servo_tau_steps"], params["prepare_servo_period"], k, radius, density)
+        servo.install()
+    else:
+        c = _wall_ctrl(O)
+        c.stressMask = 7
+        c.goal1 = c.goal2 = c.goal3 = -pressure
+        c.max_vel = max_rate * float(max(_dims(O)))
     start = O.iter
     tol = params["servo_tolerance"]
     ub_tol = params["prepare_unbalanced"] if stage == "prepare" else params["unbalanced_tolerance"]
     budget = int(params["servo_step_budget"])
     while True:
         O.run(CHUNK, True)
-        check_finite(stage, quasi_static=stage != "prepare", energy_scale=pressure * O.cell.volume)
+        check_finite(stage, quasi_static=stage != "prepare", energy_scale=pressure * _volume(O))
         s = _stresses(O)
         err = float(np.max(np.abs(s / pressure - 1.0)))
         ub = Y.utils.unbalancedForce()
         if err < tol and ub < ub_tol:
-            O.cell.velGrad = Y.Matrix3(0, 0, 0, 0, 0, 0, 0, 0, 0)
+            if O.periodic:
+                O.cell.velGrad = Y.Matrix3(0, 0, 0, 0, 0, 0, 0, 0, 0)
             return {"steps": O.iter - start, "stress_error": err, "unbalanced_force": ub,
                     "stress_kpa": (s / 1e3).tolist(), "target_kpa": pressure / 1e3}
         if O.iter - start > budget:
@@ -421,6 +507,11 @@ def start_shear(params, rate, p, b, k, radius, density):
     def goals(sig):
         s2, s3 = stress_path_goals(float(sig[0]), p, b)
         return (0.0, s2, s3)
+    Y = load_yade()
+    if not Y.O.periodic:
+        servo = WallServo(goals, params["goal_period"], rate, params["stress_axes_rate_factor"] * rate, density)
+        servo.install()
+        return servo
     servo = CellServo((False, True, True), goals, params["stress_axes_rate_factor"] * rate,
                       params["shear_tau_steps"], params["goal_period"], k, radius, density, strain_rate=rate,
                       feed_forward=path_feed_forward(rate, b))
@@ -439,8 +530,9 @@ class Crusher:
     to R 2^(-1/3), where their total volume equals the parent's (solid volume conserved exactly once
     grown; the deficit while growing is reported). No fragment smaller than ``crush_min_diameter``."""
 
-    def __init__(self, params, density, seed):
+    def __init__(self, params, density, seed, servo=None):
         self.params = params
+        self.servo = servo
         self.density = density
         self.rng = np.random.default_rng(seed + 7919)
         self.strength = {}
@@ -495,6 +587,8 @@ class Crusher:
             self._split(O, bid, t)
         if cand or self.growing:
             O.engines[1].doSort = True  # radii changed: the collider re-sorts at the next step
+        if cand and self.servo is not None:
+            self.servo.refresh(O)
         return min(len(cand), limit)
 
     def _split(self, O, bid, t):
@@ -532,10 +626,23 @@ def Y_vec(x):
 # --- the test ------------------------------------------------------------------------------------------
 
 def _stresses(O):
-    """sigma_1, sigma_2, sigma_3 (Pa, compression positive) on the cell axes x, y, z (contact stress tensor)."""
+    """sigma_1, sigma_2, sigma_3 (Pa, compression positive) on the axes x, y, z: the periodic cell's contact stress
+    tensor, or the walled box's wall stresses (TriaxialStressController, mean of the two walls of an axis)."""
     Y = load_yade()
+    if not O.periodic:
+        c = _wall_ctrl(O)
+        return -0.5 * np.array([c.stress(2 * a)[a] + c.stress(2 * a + 1)[a] for a in range(3)])
     s = Y.utils.getStress()
     return -np.array([s[0, 0], s[1, 1], s[2, 2]])
+
+
+def wall_vs_contact_stress(O) -> float:
+    """Largest |sigma_wall - sigma_contact| / p over the three axes of the walled box, with the contact stress
+    the Love-Weber stress of the particles (wall contacts at their true lever arm, common.contact_stress_tensor)."""
+    from .common import contact_stress_tensor
+    wall = _stresses(O)
+    contact = -np.diag(contact_stress_tensor(_volume(O), first_sphere_id=N_WALLS))
+    return float(np.max(np.abs(wall - contact)) / max(abs(float(np.mean(wall))), 1e-30))
 
 
 def run_true_triaxial(card, params, seed, cache_dir=None, log=None) -> dict:
@@ -550,14 +657,17 @@ def run_true_triaxial(card, params, seed, cache_dir=None, log=None) -> dict:
     watch.start("shear")
     [e for e in O.engines if isinstance(e, Y.NewtonIntegrator)][0].damping = card["damping"]
     rate = shear_rate_for_inertial_number(params["inertial_number"], d, rho, p0)
-    start_shear(params, rate, p0, b0, card["stiffness"], 0.5 * d, rho)
+    if params["crushing"]:  # the sphere specimen of this p; the time step for the smallest possible fragment
+        O.dt = params["timestep_safety"] * critical_timestep(card, rho, params["crush_min_diameter"], d,
+                                                             prep["d_max_m"])
+    servo = start_shear(params, rate, p0, b0, card["stiffness"], 0.5 * d, rho)
     crusher = None
     if params["crushing"]:
-        crusher = Crusher(params, rho, seed)
+        crusher = Crusher(params, rho, seed, servo)
         crusher.assign(O)
     mass0 = solid_volume(O, rho)
-    dims0 = np.array([O.cell.hSize[i, i] for i in range(3)])
-    vol0 = float(np.prod(dims0))
+    dims0 = _dims(O)
+    wall_contact = []  # walled box: (major strain, |sigma_wall - sigma_contact| / p) every 10th record
     total_steps = int(math.ceil(params["major_strain_max"] / rate / O.dt))
     n_events = int(params["records"]) if crusher is None else max(int(params["records"]), int(params["crush_checks"]))
     chunk = max(1, total_steps // n_events)
@@ -565,19 +675,20 @@ def run_true_triaxial(card, params, seed, cache_dir=None, log=None) -> dict:
     rows = []
     t_shear = time.perf_counter()
     while True:
-        dims = np.array([O.cell.hSize[i, i] for i in range(3)])
+        dims = _dims(O)
         eps = np.log(dims0 / dims)
         s = _stresses(O)
         p = float(np.mean(s))
         q = float(math.sqrt(0.5 * ((s[0] - s[1]) ** 2 + (s[1] - s[2]) ** 2 + (s[2] - s[0]) ** 2)))
-        sv = solid_volume(O, rho)
+        # solid volume by mass is constant (crushing conserves mass); the Python pass over the bodies only with crushing
+        sv = solid_volume(O, rho) if crusher is not None else mass0
         row = {"strain_1": eps[0], "strain_2": eps[1], "strain_3": eps[2], "volumetric_strain": float(eps.sum()),
                "sigma_1": s[0], "sigma_2": s[1], "sigma_3": s[2], "p": p, "q": q,
                "b_measured": float((s[1] - s[2]) / (s[0] - s[2])) if abs(s[0] - s[2]) > 1e-9 * p else float("nan"),
                "deviatoric_strain": float(math.sqrt(2.0) / 3.0 * math.sqrt((eps[0] - eps[1]) ** 2 + (eps[1] - eps[2]) ** 2
                                                                          + (eps[2] - eps[0]) ** 2)),
-               "void_ratio": float(O.cell.volume / sv["by_mass_m3"] - 1.0),
-               "coordination": 2.0 * O.interactions.countReal() / max(1, particle_count_fast(O)),
+               "void_ratio": float(_volume(O) / sv["by_mass_m3"] - 1.0),
+               "coordination": 2.0 * O.interactions.countReal() / servo.n_particles,
                "unbalanced_force": float(Y.utils.unbalancedForce()),
                "inertial_number": inertial_number(rate, d, rho, max(p, 1.0)),
                "step": float(O.iter - it0), "time": float((O.iter - it0) * O.dt)}
@@ -586,6 +697,8 @@ def run_true_triaxial(card, params, seed, cache_dir=None, log=None) -> dict:
                        solid_volume_change=sv["geometric_m3"] / mass0["geometric_m3"] - 1.0,
                        mass_change=sv["mass_kg"] / mass0["mass_kg"] - 1.0)
         rows.append(row)
+        if not O.periodic and len(rows) % 10 == 1:
+            wall_contact.append((float(eps[0]), wall_vs_contact_stress(O)))
         if eps[0] >= params["major_strain_max"] - 1e-12 or O.iter - it0 >= total_steps:
             break
         O.run(min(chunk, total_steps - (O.iter - it0)), True)
@@ -613,8 +726,18 @@ def run_true_triaxial(card, params, seed, cache_dir=None, log=None) -> dict:
                               "unbalanced_tolerance": params["quasi_static_unbalanced"],
                               "ok": bool(np.median(inertial) <= 10 * params["inertial_number"]
                                          and np.median(ub) <= params["quasi_static_unbalanced"])}
-    checks["wall_vs_contact_stress"] = {"ok": None, "note": "periodic cell: the boundary stress is the contact "
-                                                            "stress tensor itself, nothing to compare"}
+    if O.periodic:
+        checks["wall_vs_contact_stress"] = {"ok": None, "note": "periodic cell: the boundary stress is the contact "
+                                                                "stress tensor itself, nothing to compare"}
+    else:
+        wall_contact.append((float(series["strain_1"][-1]), wall_vs_contact_stress(O)))
+        worst = max(w for _, w in wall_contact[1:]) if len(wall_contact) > 1 else wall_contact[-1][1]
+        checks["wall_vs_contact_stress"] = {
+            "max_relative_difference": worst, "tolerance": params["wall_stress_tolerance"],
+            "samples": [{"major_strain": e, "relative_difference": w} for e, w in wall_contact],
+            "ok": bool(worst <= params["wall_stress_tolerance"]),
+            "note": "|sigma_wall - sigma_contact| / p on each axis, contact stress = Love-Weber stress of the particles "
+                    "in the box (the sample at the start of shear, one step after loading, is reported, not checked)"}
     info = {"preparation": prep, "shear_rate_per_s": rate, "dt_s": O.dt,
             "stage_steps": {"prepare": prep["prepare"]["steps"], "hydrostatic": prep["hydrostatic"]["steps"],
                             "shear": steps},
@@ -624,8 +747,11 @@ def run_true_triaxial(card, params, seed, cache_dir=None, log=None) -> dict:
             "void_ratio_at_shear_start": float(series["void_ratio"][0]),
             "fabric_at_shear_start": prep["hydrostatic"]["fabric"],
             "axes": "1 = x (strain-controlled, major), 2 = y, 3 = z (stress-controlled)",
-            "controller": "CellServo (PI on the cell's velocity gradient): axis 1 strain rate, axes 2-3 goals from "
-                          "sigma_1 every goal_period steps"}
+            "boundary": params["specimen"],
+            "controller": ("CellServo (PI on the cell's velocity gradient): axis 1 strain rate, axes 2-3 goals from "
+                           "sigma_1 every goal_period steps") if O.periodic else
+                          ("TriaxialStressController (frictionless walls): axis 1 strain rate (stressMask 6), axes 2-3 "
+                           "its wall stress servo with goals from sigma_1 every goal_period steps")}
     if crusher is not None:
         before = solid_volume(O, rho)
         crusher.finish_growth(O)

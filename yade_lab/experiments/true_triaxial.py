@@ -6,7 +6,8 @@ major principal strain (axis 1 = x) under strain control at a rate from the targ
 the two other principal stresses under stress control, their goals recomputed every ``goal_period``
 steps from the measured sigma_1 so that p and b stay constant (``stress_path_goals``). A series is the
 paper's 6 mean stresses x 5 b values; every test of one p starts from the same cached specimen.
-Engine: ``yade_lab.engine.truetriax`` (periodic cell, PeriTriaxController). Docs: docs/true-triaxial.md.
+Engine: ``yade_lab.engine.truetriax`` (periodic cell with the lab's CellServo, or a walled box with
+TriaxialStressController: parameter ``specimen``). Docs: docs/true-triaxial.md.
 
 The stress-path arithmetic below is pure Python (no YADE) and unit-tested.
 """
@@ -25,8 +26,11 @@ PARAMS = {
                              maximum=1e6),
     "b": Param(0.0, "-", "intermediate principal stress ratio b = (s2 - s3) / (s1 - s3) held during shear",
                minimum=0.0, maximum=1.0),
-    "specimen": Param("periodic", "-", "periodic cell (PeriTriaxController); the walled box is not built",
-                      kind="str", choices=("periodic",)),
+    "specimen": Param("periodic", "-", "boundary: periodic cell (the lab's CellServo, default) or walls (a walled "
+                                       "box, TriaxialStressController with three independent axes, frictionless "
+                                       "walls); docs/true-triaxial.md", kind="str", choices=("periodic", "walls")),
+    "wall_stress_tolerance": Param(0.05, "-", "walled box: largest |wall stress - contact stress| / p during shear "
+                                              "(check)", minimum=1e-4, maximum=1.0),
     "n_particles": Param(8927, "-", "number of particles (paper: 8,927)", minimum=20, maximum=2_000_000, kind="int"),
     "cloud_solid_fraction": Param(0.33, "-", "solid fraction of the initial random cloud", minimum=0.01, maximum=0.5),
     "prepare_kpa": Param(200.0, "kPa", "stress of the frictionless isotropic compression (the specimen's density "
@@ -43,8 +47,10 @@ PARAMS = {
                                          "transit time across the cell)", minimum=5.0, maximum=1e6),
     "shear_tau_steps": Param(25.0, "-", "time constant of the cell servo during shear, in time steps", minimum=5.0,
                              maximum=1e6),
-    "goal_period": Param(5, "-", "steps between updates of the stress goals from the measured sigma_1 (also the "
-                                 "controller's stress update period)", minimum=1, maximum=1000, kind="int"),
+    "goal_period": Param(10, "-", "steps between updates of the shear's stress goals from the measured sigma_1 (the "
+                                  "controller's update period in shear)", minimum=1, maximum=1000, kind="int"),
+    "prepare_servo_period": Param(5, "-", "steps between cell servo updates in preparation and hydrostatic loading",
+                                  minimum=1, maximum=1000, kind="int"),
     "records": Param(100, "-", "number of samples of the shear curve", minimum=5, maximum=100000, kind="int"),
     "servo_tolerance": Param(0.01, "-", "relative stress error accepted by the hydrostatic servo", minimum=1e-5,
                              maximum=0.5),
@@ -63,12 +69,17 @@ PARAMS = {
     "quasi_static_unbalanced": Param(0.1, "-", "median unbalanced force above which a shear is flagged not "
                                                "quasi-static", minimum=1e-6, maximum=10.0),
     "timestep_safety": Param(0.3, "-", "time step as a fraction of sqrt(m_min / k_max)", minimum=0.01, maximum=1.0),
+    "prepare_timestep_safety": Param(0.6, "-", "time step of the frictionless compression as a fraction of "
+                                               "sqrt(m_min / k_max) (no friction, no rotation: normal springs only)",
+                                     minimum=0.01, maximum=1.0),
     "prepare_damping": Param(0.5, "-", "local damping during preparation and hydrostatic loading only",
                              minimum=0.0, maximum=0.99),
     "crushing": Param(False, "-", "particle crushing: a sphere whose mean stress exceeds its strength splits into "
                                   "two fragments of half its volume (docs/true-triaxial.md)", kind="bool"),
-    "crush_strength": Param(15e6, "Pa", "characteristic particle strength (mean stress) at "
-                                        "crush_reference_diameter (Table 1 tensile strength 15 MPa)",
+    "crush_strength": Param(60e6, "Pa", "characteristic particle strength (mean stress of the grain, Weibull scale) at "
+                                        "crush_reference_diameter: 4 x the Table 1 tensile strength of 15 MPa, "
+                                        "set so that crushing is nil at 0.8 MPa and significant at 8 MPa "
+                                        "(docs/true-triaxial.md)",
                             minimum=1.0, maximum=1e10),
     "crush_reference_diameter": Param(0.014, "m", "diameter of the characteristic strength", minimum=1e-4,
                                       maximum=1.0),
@@ -79,7 +90,7 @@ PARAMS = {
     "crush_growth_checks": Param(5, "-", "crushing checks over which fragments grow from half the parent's "
                                          "radius to their volume-conserving radius", minimum=1, maximum=1000,
                                  kind="int"),
-    "crush_checks": Param(200, "-", "crushing checks over the shear", minimum=1, maximum=100000, kind="int"),
+    "crush_checks": Param(50, "-", "crushing checks over the shear", minimum=1, maximum=100000, kind="int"),
     "crush_max_fraction": Param(0.01, "-", "largest share of the particles broken at one check (the most "
                                            "overstressed first)", minimum=1e-5, maximum=1.0),
 }
@@ -89,7 +100,8 @@ QUICK = {"n_particles": 600, "records": 50, "major_strain_max": 0.06}
 #: test parameters that determine the prepared specimen hydrostatically loaded to p (the rest vary in a series)
 PREPARATION_KEYS = ("specimen", "n_particles", "cloud_solid_fraction", "prepare_kpa", "prepare_inertial_number",
                     "servo_tolerance", "unbalanced_tolerance", "prepare_unbalanced", "servo_step_budget", "timestep_safety",
-                    "prepare_damping", "servo_tau_steps", "goal_period", "mean_stress_kpa", "crushing", "crush_min_diameter")
+                    "prepare_timestep_safety", "prepare_damping", "servo_tau_steps", "prepare_servo_period",
+                    "mean_stress_kpa")
 #: the frictionless specimen itself does not depend on p
 BASE_PREPARATION_KEYS = tuple(k for k in PREPARATION_KEYS if k != "mean_stress_kpa")
 
