@@ -34,7 +34,9 @@ Stages (each recorded with its steps and wall time):
    the normal stress sigma_n (Python between chunks of ``servo_chunk`` steps, never inside YADE's step
    loop): ``v = -servo_gain * (F_target - F) / (K_c * chunk * dt)``, K_c = the sum of kn of the disk's
    contacts, within ``COMPRESSION_BAND`` of the target (default 0: not used), and
-   ``v = -v_max * (F_target - F) / F_target`` outside it, v_max = rate * H with the rate from ``prepare_inertial_number``. Converged when
+   ``v = -v_max * (F_target - F) / F_target`` outside it, v_max = rate * H with the rate from ``prepare_inertial_number``,
+   its speed halved at every sign change of the error (down to ``SERVO_SCALE_MIN``) and restored by 5 % per chunk
+   without one (oscillation guard: a dense, stiff pile otherwise drives the rate law into a limit cycle). Converged when
    (a) the normal stress is within ``servo_tolerance`` of sigma_n, (b) the top disk moved less
    than ``settle_displacement`` x d over the last ``settle_window`` steps (vertical displacement
    stopped), (c) the unbalanced force is below ``unbalanced_tolerance``; all three at once, within
@@ -79,6 +81,8 @@ GRAVITY = 9.81
 #: with 0.03 the full-size 50 kPa compression had its stress error bounce back to 6 % at 3,500 steps as the
 #: pile crept away from the quiet servo; the rate law reached 0.1 % at 6,500 steps (both measured, seed 1)
 COMPRESSION_BAND = 0.0
+#: the compression servo's speed is halved at each sign change of the stress error, down to this share of v_max
+SERVO_SCALE_MIN = 1.0 / 64.0
 SEGMENTS = 48  # facets around a ring (flat facets: effective radius D/2 cos(pi/48) = 0.998 D/2)
 
 
@@ -406,9 +410,21 @@ def _servo_stage(box, target, params, v_max, log, stage="compress"):
     start = O.iter
     hist = []  # (iter, top z)
     gain = params["servo_gain"]
+    scale, e_prev, halvings, scale_min = 1.0, 0.0, 0, 1.0
     while True:
         e = (target - box.normal_stress()) / target
-        box.set_top_velocity(box.compression_velocity(e, target, chunk, gain, v_max))
+        # oscillation guard: the rate law's loop gain (pile stiffness x v_max x chunk dt / target force) grows as
+        # the pile densifies; past ~2 the disk enters a limit cycle, bouncing on and off the pile every chunk
+        # (measured at full size, friction 0.25: 2 <-> 150 kPa for a 75 kPa target from step ~4,000). A sign
+        # change of the error halves the servo's speed; a chunk without one restores 5 % of it.
+        if e * e_prev < 0.0:
+            scale = max(scale * 0.5, SERVO_SCALE_MIN)
+            halvings += 1
+        else:
+            scale = min(1.0, scale * 1.05)
+        scale_min = min(scale_min, scale)
+        e_prev = e
+        box.set_top_velocity(box.compression_velocity(e, target, chunk, gain, v_max * scale))
         run_steps(chunk)
         check_finite(stage, energy_scale=target * box.geo["area"] * box.geo["height"])
         s = box.normal_stress()
@@ -422,7 +438,8 @@ def _servo_stage(box, target, params, v_max, log, stage="compress"):
         if err < tol and moved < dz_tol and ub < params["unbalanced_tolerance"]:
             box.set_top_velocity(0.0)
             return {"steps": O.iter - start, "stress_error": err, "stress_kpa": s / 1e3, "target_kpa": target / 1e3,
-                    "top_disk_movement_over_window_m": moved, "unbalanced_force": ub}
+                    "top_disk_movement_over_window_m": moved, "unbalanced_force": ub,
+                    "servo_speed_halvings": halvings, "servo_speed_scale_min": scale_min}
         if O.iter - start > budget:
             raise RunFailed("servo_not_converged",
                             f"{stage}: normal stress error {err:.3g} (tolerance {tol}), top disk moved {moved:.3g} m "
@@ -430,14 +447,14 @@ def _servo_stage(box, target, params, v_max, log, stage="compress"):
                             f"{O.iter - start} steps: raise servo_step_budget or the tolerances")
         if log and (O.iter - start) % (chunk * 25) == 0:
             log(f"  {stage}: step {O.iter - start}, sigma_n {s / 1e3:.2f} kPa, error {err:.3f}, "
-                f"moved {moved:.2e} m, unbalanced {ub:.3f}")
+                f"moved {moved:.2e} m, unbalanced {ub:.3f}, servo speed x{scale:.3g}")
 
 
 #: test parameters that only act in the shear stage: they do not change a compressed specimen
 SHEAR_ONLY_KEYS = ("tag", "normal_stress_kpa", "consolidation_stages_kpa", "shear_strain_max", "inertial_number",
                    "shear_band_thickness", "records", "normal_stress_tolerance", "servo_integral",
                    "quasi_static_unbalanced", "checkpoint_every")
-COMPRESSION_VERSION = 1
+COMPRESSION_VERSION = 2  # 2: the servo's oscillation guard
 
 
 def compression_path(params) -> tuple:
