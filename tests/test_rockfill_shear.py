@@ -190,6 +190,23 @@ def test_compression_path_and_run_order():
     assert [s.params["normal_stress_kpa"] for s in exp.run_order(specs)] == [75.0, 100.0, 50.0]
 
 
+def test_compression_servo_oscillation_guard():
+    """A limit cycle (the error changing sign every chunk) slows the servo geometrically to its floor; a
+    one-sided error (the pile creeping away) restores full speed."""
+    from yade_lab.engine.directshear import SERVO_SCALE_MIN, servo_speed_scale
+    scale, e_prev = 1.0, 0.0
+    for k in range(12):  # 2 <-> 150 kPa for a 75 kPa target, as measured at friction 0.25
+        e = 0.97 if k % 2 == 0 else -0.99
+        scale = servo_speed_scale(scale, e, e_prev)
+        e_prev = e
+    assert scale == pytest.approx(SERVO_SCALE_MIN)
+    assert servo_speed_scale(1.0, 0.5, 0.2) == 1.0  # no sign change at full speed: unchanged
+    assert servo_speed_scale(0.5, -0.1, 0.3) == 0.25
+    for _ in range(200):
+        scale = servo_speed_scale(scale, 0.01, 0.01)
+    assert scale == 1.0
+
+
 @pytest.mark.yade
 def test_staged_compression_cached_and_bitwise(tiny_runs):
     """deposit -> 50 -> 75 kPa: each stage cached; the same test again and a 50-kPa test start from the cache,

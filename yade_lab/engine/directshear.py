@@ -395,6 +395,15 @@ def prepare(card, params, seed, cache_dir, log=None):
     return pos, info
 
 
+def servo_speed_scale(scale: float, e: float, e_prev: float) -> float:
+    """The compression servo's oscillation guard (pure): the share of v_max for the next chunk, halved when the
+    relative stress error ``e`` changed sign since ``e_prev`` (not below ``SERVO_SCALE_MIN``), else grown by 5 %
+    (not above 1)."""
+    if e * e_prev < 0.0:
+        return max(scale * 0.5, SERVO_SCALE_MIN)
+    return min(1.0, scale * 1.05)
+
+
 def _servo_stage(box, target, params, v_max, log, stage="compress"):
     """Top-disk servo until stress, displacement and unbalanced force have all settled.
 
@@ -417,11 +426,8 @@ def _servo_stage(box, target, params, v_max, log, stage="compress"):
         # the pile densifies; past ~2 the disk enters a limit cycle, bouncing on and off the pile every chunk
         # (measured at full size, friction 0.25: 2 <-> 150 kPa for a 75 kPa target from step ~4,000). A sign
         # change of the error halves the servo's speed; a chunk without one restores 5 % of it.
-        if e * e_prev < 0.0:
-            scale = max(scale * 0.5, SERVO_SCALE_MIN)
-            halvings += 1
-        else:
-            scale = min(1.0, scale * 1.05)
+        halvings += int(e * e_prev < 0.0)
+        scale = servo_speed_scale(scale, e, e_prev)
         scale_min = min(scale_min, scale)
         e_prev = e
         box.set_top_velocity(box.compression_velocity(e, target, chunk, gain, v_max * scale))
