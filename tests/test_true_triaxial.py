@@ -136,6 +136,24 @@ def test_series_report_recovers_synthetic_lade_duncan_data(tmp_path):
         assert (tmp_path / "post" / png).stat().st_size > 1000
 
 
+def test_bare_replay_schedule_reproduces_the_lab_strains():
+    """The bench's bare loop replays the lab test's cell deformation: per record interval the mean rates, so that
+    the replayed log strains (constant rate per chunk) land on the recorded ones."""
+    from yade_lab.bench import replay_schedule
+    dt = 5e-6
+    steps = np.array([0, 25, 50, 75, 75, 110])  # a repeated sample (0 steps) is skipped
+    rng = np.random.default_rng(3)
+    series = {"step": steps.astype(float)}
+    for i in (1, 2, 3):
+        series[f"strain_{i}"] = np.concatenate([[0.0], np.cumsum(rng.normal(0, 1e-3, len(steps) - 1))])
+        series[f"strain_{i}"][4] = series[f"strain_{i}"][3]  # no steps, no deformation
+    rows = replay_schedule(series, dt)
+    assert [r[0] for r in rows] == [25, 25, 25, 35]
+    for i in (1, 2, 3):
+        replayed = np.cumsum([r[0] * r[i] * dt for r in rows])
+        assert replayed == pytest.approx(np.delete(series[f"strain_{i}"], 4)[1:], rel=1e-12, abs=1e-15)
+
+
 # ---- tiny YADE cells ----------------------------------------------------------------------------------
 TINY = {"n_particles": 200, "records": 20, "major_strain_max": 0.02, "inertial_number": 2e-3,
         "mean_stress_kpa": 1600.0}

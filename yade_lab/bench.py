@@ -170,16 +170,19 @@ def bench_rockfill(out_dir, quick=False) -> dict:
         shutil.rmtree(work, ignore_errors=True)
 
 
-def _tt_bare(spec, cache_dir, steps) -> subprocess.Popen:
+def _tt_bare(spec, cache_dir, steps, schedule=None) -> subprocess.Popen:
+    """The bare loop in a fresh process; ``schedule`` ([steps, r1, r2, r3] rows) replays a lab test's deformation."""
     code = (
         "import json,sys\n"
         "from yade_lab.spec import RunSpec\nfrom yade_lab.cards import validate_card\n"
         "from yade_lab.engine.truetriax import bare_shear_throughput\n"
         "s=RunSpec.from_json(sys.argv[1])\n"
-        "r=bare_shear_throughput(validate_card(s.material), s.params, s.seed, sys.argv[2], int(sys.argv[3]))\n"
+        "sched=json.loads(sys.argv[4]) if len(sys.argv) > 4 else None\n"
+        "r=bare_shear_throughput(validate_card(s.material), s.params, s.seed, sys.argv[2], int(sys.argv[3]), sched)\n"
         "print('BARE'+json.dumps(r))\n")
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=REPO_ROOT)
-    return subprocess.Popen([PYTHON, "-c", code, spec.to_json(), cache_dir, str(steps)], stdout=subprocess.PIPE,
+    args = [spec.to_json(), cache_dir, str(steps)] + ([json.dumps(schedule)] if schedule is not None else [])
+    return subprocess.Popen([PYTHON, "-c", code, *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env, cwd=REPO_ROOT)
 
 
@@ -201,6 +204,19 @@ def _tt_spec(quick):
 
 def _tt_cache(out_dir):
     return os.environ.get("YADE_LAB_BENCH_CACHE", os.path.join(os.path.abspath(out_dir), ".cache-true-triaxial"))
+
+
+def replay_schedule(series, dt) -> list:
+    """[steps, rate_1, rate_2, rate_3] per record interval of a true-triaxial run (compression positive, 1/s), from
+    its log strains and step counts: the cell deformation the bare loop replays."""
+    step = np.asarray(series["step"], float)
+    rows = []
+    for k in range(1, len(step)):
+        n = int(round(step[k] - step[k - 1]))
+        if n <= 0:
+            continue
+        rows.append([n] + [float((series[f"strain_{i}"][k] - series[f"strain_{i}"][k - 1]) / (n * dt)) for i in (1, 2, 3)])
+    return rows
 
 
 def sweep_extrapolation(single: dict, parallel_efficiency: float = 1.0, jobs: int = 2) -> dict:
@@ -243,8 +259,9 @@ def bench_true_triaxial(out_dir, quick=False) -> dict:
         prep = prov["preparation"]
         steps = int(prov["stage_steps"]["shear"])
         lab_rate = float(prov["shear_particle_steps_per_s"])
-        bare_steps = min(steps, 3000)
-        bare = _tt_result(_tt_bare(spec, cache, bare_steps))
+        schedule = replay_schedule(res.series, prov["dt_s"])
+        bare = _tt_result(_tt_bare(spec, cache, steps, schedule))
+        bare_steps = bare["steps"]
         single = {"mean_stress_kpa": spec.params["mean_stress_kpa"], "b": spec.params["b"],
                   "particles": prov["particles"], "shear_steps": steps, "dt_s": prov["dt_s"],
                   "prepare_steps": prep["prepare"]["steps"], "hydrostatic_steps": prep["hydrostatic"]["steps"],
@@ -267,7 +284,10 @@ def bench_true_triaxial(out_dir, quick=False) -> dict:
                 "ratio_test": {"shear_steps": steps, "lab_particle_steps_per_s": lab_rate,
                                "bare_steps": bare_steps, "bare_particle_steps_per_s": bare["particle_steps_per_s"],
                                "lab_over_bare": lab_rate / bare["particle_steps_per_s"], "target": 0.9,
-                               "bare": "same specimen and engines, cell velocity gradient fixed, no servo PyRunner"},
+                               "bare": "same specimen and engines, no servo PyRunner and no records: the lab test's "
+                                       "cell deformation replayed with the mean rates of each record interval "
+                                       f"({bare['chunks']} O.run chunks)",
+                               "bare_contacts_end": bare.get("contacts_end")},
                 "sweep_extrapolation": sweep_extrapolation(single, eff),
                 "yade_version": prov["yade_version"], "lab_version": prov["lab_version"],
                 "command": "cpuslot bin/yade-lab bench --only true-triaxial" + (" --quick" if quick else "")}

@@ -773,10 +773,13 @@ def run_true_triaxial(card, params, seed, cache_dir=None, log=None) -> dict:
     return {"series": series, "units": units, "checks": checks, "info": info}
 
 
-def bare_shear_throughput(card, params, seed, cache_dir, steps: int) -> dict:
-    """A bare YADE loop on the lab's specimen at p: the same engines, the cell's velocity gradient fixed at the
-    axis-1 rate with axes 2 and 3 at rest (no servo PyRunner), one ``O.run(steps, True)``. Returns
-    particle-steps per second."""
+def bare_shear_throughput(card, params, seed, cache_dir, steps: int, schedule=None) -> dict:
+    """A bare YADE loop on the lab's specimen at p: the same engines, no servo PyRunner, no records. Without
+    ``schedule``: the cell's velocity gradient fixed at the axis-1 rate with axes 2 and 3 at rest, one
+    ``O.run(steps, True)``. With ``schedule`` (rows [steps, rate_1, rate_2, rate_3], compression positive, 1/s):
+    the lab test's own cell deformation replayed chunk by chunk (the mean rates of each record interval of the
+    lab run, taken from its strain series), so that the bare loop crosses the same states (dilation, contact
+    count) as the lab loop it is compared with; ``steps`` is then ignored. Returns particle-steps per second."""
     Y = load_yade()
     O = Y.O
     _, prep = _prepared(card, params, seed, cache_dir)
@@ -784,9 +787,22 @@ def bare_shear_throughput(card, params, seed, cache_dir, steps: int) -> dict:
     [e for e in O.engines if isinstance(e, Y.NewtonIntegrator)][0].damping = card["damping"]
     rate = shear_rate_for_inertial_number(params["inertial_number"], prep["d_mean_m"], prep["density"], p0)
     O.engines = [e for e in O.engines if e.label != "cellservo"]
-    O.cell.velGrad = Y.Matrix3(-rate, 0, 0, 0, 0, 0, 0, 0, 0)
     n = len(_particles(O))
+    if schedule is None:
+        O.cell.velGrad = Y.Matrix3(-rate, 0, 0, 0, 0, 0, 0, 0, 0)
+        t0 = time.perf_counter()
+        O.run(int(steps), True)
+        wall = time.perf_counter() - t0
+        return {"particles": n, "steps": int(steps), "wall_time_s": wall, "particle_steps_per_s": n * steps / wall,
+                "deformation": "axis 1 at the shear rate, axes 2 and 3 at rest"}
+    rows = [(int(r[0]), float(r[1]), float(r[2]), float(r[3])) for r in schedule if int(r[0]) > 0]
+    total = sum(r[0] for r in rows)
     t0 = time.perf_counter()
-    O.run(int(steps), True)
+    for k, r1, r2, r3 in rows:
+        O.cell.velGrad = Y.Matrix3(-r1, 0, 0, 0, -r2, 0, 0, 0, -r3)
+        O.run(k, True)
     wall = time.perf_counter() - t0
-    return {"particles": n, "steps": int(steps), "wall_time_s": wall, "particle_steps_per_s": n * steps / wall}
+    return {"particles": n, "steps": total, "chunks": len(rows), "wall_time_s": wall,
+            "particle_steps_per_s": n * total / wall,
+            "deformation": "the lab test's cell deformation replayed (mean rates of each record interval)",
+            "contacts_end": int(O.interactions.countReal())}
