@@ -241,7 +241,7 @@ def sweep_extrapolation(single: dict, parallel_efficiency: float = 1.0, jobs: in
 
 def bench_true_triaxial(out_dir, quick=False) -> dict:
     """One full-size test (8,927 spheres, p = 2.4 MPa, b = 0.5): wall times of every stage, lab/bare throughput
-    ratio in shear, and the extrapolated 30-test sweep on 2 cores (parallel efficiency from
+    ratio in shear (the bare loop replays this test's cell deformation: ``replay_schedule``), and the extrapolated 30-test sweep on 2 cores (parallel efficiency from
     results/bench/true-triaxial-parallel.json when measured, else 1)."""
     from .results import read_run
     from .runner import run_batch
