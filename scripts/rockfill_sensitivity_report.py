@@ -135,4 +135,10 @@ def _fmt(v):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "results/rockfill-sensitivity")
+    root = sys.argv[1] if len(sys.argv) > 1 else "results/rockfill-sensitivity"
+    if root in ("-h", "--help") or not os.path.isdir(root):
+        print(__doc__ if root in ("-h", "--help") else
+              f"rockfill_sensitivity_report.py: {root}: not a directory (give the OUT of make rockfill-sensitivity)",
+              file=sys.stderr)
+        sys.exit(0 if root in ("-h", "--help") else 2)
+    main(root)
