@@ -346,16 +346,22 @@ class ToyModel:
         return {"points_simulated": self.n, "points_reused": 0}
 
 
-def test_calibrate_and_sensitivity_outputs_on_a_toy_model(tmp_path):
+def _toy_shear_case_files(tmp_path) -> dict:
+    """Measured curves (tan phi = 0.6 x 0.7 + 0.2 at 50, 75, 100 kPa) and a start card in ``tmp_path``; returns the
+    raw case dict of the toy direct-shear calibration (friction free in [0.05, 1.5])."""
+    phi = math.degrees(math.atan(0.6 * 0.7 + 0.2))
     for s in (50, 75, 100):
-        phi = math.degrees(math.atan(0.6 * 0.7 + 0.2))
         write_curve(tmp_path / f"s{s}.csv", direct_shear(normal_kpa=s, phi_deg=phi, noise=0.005, seed=99,
                                                           max_strain=0.05, n=60))
     card = yaml.safe_load(open(os.path.join(ROOT, "materials", "clay-seed000-table1.yaml")))
     card.update(friction=0.3, rolling_resistance=0.2, bond_strength=0.0)
     (tmp_path / "card.yaml").write_text(yaml.safe_dump(card))
-    raw = {"experiment": "rockfill-shear", "material": "card.yaml", "measured": [f"s{s}.csv" for s in (50, 75, 100)],
-           "parameters": {"friction": [0.05, 1.5]}, "budget": 12, "seed": 1, "sets": {"shear_strain_max": 0.05}}
+    return {"experiment": "rockfill-shear", "material": "card.yaml", "measured": [f"s{s}.csv" for s in (50, 75, 100)],
+            "parameters": {"friction": [0.05, 1.5]}, "budget": 12, "seed": 1, "sets": {"shear_strain_max": 0.05}}
+
+
+def test_calibrate_and_sensitivity_outputs_on_a_toy_model(tmp_path):
+    raw = _toy_shear_case_files(tmp_path)
     (tmp_path / "case.yaml").write_text(yaml.safe_dump(raw))
     case = load_case(tmp_path / "case.yaml")
     out = tmp_path / "out"
@@ -441,16 +447,8 @@ class OffsetToyModel(ToyModel):
 
 
 def test_refine_corrects_the_quick_calibration_on_the_larger_size(tmp_path):
-    phi = math.degrees(math.atan(0.6 * 0.7 + 0.2))
-    for s in (50, 75, 100):
-        write_curve(tmp_path / f"s{s}.csv", direct_shear(normal_kpa=s, phi_deg=phi, noise=0.005, seed=99,
-                                                          max_strain=0.05, n=60))
-    card = yaml.safe_load(open(os.path.join(ROOT, "materials", "clay-seed000-table1.yaml")))
-    card.update(friction=0.3, rolling_resistance=0.2, bond_strength=0.0)
-    (tmp_path / "card.yaml").write_text(yaml.safe_dump(card))
-    raw = {"experiment": "rockfill-shear", "material": "card.yaml", "measured": [f"s{s}.csv" for s in (50, 75, 100)],
-           "parameters": {"friction": [0.05, 1.5]}, "budget": 12, "seed": 1, "sets": {"shear_strain_max": 0.05},
-           "refine": {"sets": {"shear_strain_max": 0.05}, "steps": 3, "tolerance": 0.01}}
+    raw = dict(_toy_shear_case_files(tmp_path),
+               refine={"sets": {"shear_strain_max": 0.05}, "steps": 3, "tolerance": 0.01})
     (tmp_path / "case.yaml").write_text(yaml.safe_dump(raw))
     case = load_case(tmp_path / "case.yaml")
     assert case.refine["steps"] == 3 and case.refine["quick"] is False
@@ -497,15 +495,7 @@ class PackingBiasToyModel(OffsetToyModel):
 
 
 def test_refine_replicates_average_the_packing_bias(tmp_path):
-    phi = math.degrees(math.atan(0.6 * 0.7 + 0.2))
-    for s in (50, 75, 100):
-        write_curve(tmp_path / f"s{s}.csv", direct_shear(normal_kpa=s, phi_deg=phi, noise=0.005, seed=99,
-                                                          max_strain=0.05, n=60))
-    card = yaml.safe_load(open(os.path.join(ROOT, "materials", "clay-seed000-table1.yaml")))
-    card.update(friction=0.3, rolling_resistance=0.2, bond_strength=0.0)
-    (tmp_path / "card.yaml").write_text(yaml.safe_dump(card))
-    base = {"experiment": "rockfill-shear", "material": "card.yaml", "measured": [f"s{s}.csv" for s in (50, 75, 100)],
-            "parameters": {"friction": [0.05, 1.5]}, "budget": 12, "seed": 1, "sets": {"shear_strain_max": 0.05}}
+    base = _toy_shear_case_files(tmp_path)
     refined = {}
     for reps in (1, 2):
         raw = dict(base, refine={"sets": {"shear_strain_max": 0.05}, "steps": 3, "tolerance": 0.005,
