@@ -231,3 +231,22 @@ def test_staged_compression_cached_and_bitwise(tiny_runs):
                      cache_dir=tiny_runs[0]["_cache"])
     assert [(s["stage_kpa"], s["cached"]) for s in c["info"]["compression_stages"]] == [(50.0, True)]
     assert c["checks"]["normal_stress_held"]["ok"] and b["checks"]["normal_stress_held"]["ok"]
+
+
+@pytest.mark.yade
+def test_interleaved_lab_and_bare_throughput(tiny_runs):
+    """The bench's ratio: lab and bare segments alternate A B B A on the same cached compressed specimen, each bare
+    segment runs exactly the lab segment's steps, and the ratio is the mean lab over the mean bare throughput."""
+    from yade_lab.cards import load_card
+    from yade_lab.engine.directshear import interleaved_throughput
+    from yade_lab.experiments import rockfill_shear as exp
+    from yade_lab.spec import validate_params
+    params = validate_params(exp.PARAMS, TINY)
+    r = interleaved_throughput(load_card(CARD), params, 7, tiny_runs[0]["_cache"], strain=0.004, repeats=2)
+    assert r["order"] == ["lab", "bare", "bare", "lab"]
+    steps = {s["steps"] for s in r["segments"]}
+    assert len(steps) == 1 and steps.pop() > 10  # every segment crossed the same shear steps
+    lab = [s["particle_steps_per_s"] for s in r["segments"] if s["kind"] == "lab"]
+    bare = [s["particle_steps_per_s"] for s in r["segments"] if s["kind"] == "bare"]
+    assert r["lab_over_bare"] == pytest.approx(np.mean(lab) / np.mean(bare))
+    assert 0.2 < r["lab_over_bare"] < 5.0  # both loops really stepped the specimen (a sane throughput ratio)

@@ -93,15 +93,26 @@ def bench_clay(out_dir, quick=False) -> dict:
         shutil.rmtree(work, ignore_errors=True)
 
 
-def bench_rockfill(out_dir, quick=False) -> dict:
+def _interleaved_command(spec, cache_dir, strain, repeats) -> list:
+    code = (
+        "import json,sys\n"
+        "from yade_lab.spec import RunSpec\nfrom yade_lab.cards import validate_card\n"
+        "from yade_lab.engine.directshear import interleaved_throughput\n"
+        "s=RunSpec.from_json(sys.argv[1])\n"
+        "r=interleaved_throughput(validate_card(s.material), s.params, s.seed, sys.argv[2], float(sys.argv[3]),"
+        " int(sys.argv[4]))\n"
+        "print('BARE'+json.dumps(r))\n")
+    return [PYTHON, "-c", code, spec.to_json(), cache_dir, str(strain), str(repeats)]
+
+
+def bench_rockfill(out_dir, quick=False, ratio_strain=0.01, ratio_repeats=2) -> dict:
     """The full rockfill series (3 normal stresses on one deposited specimen, 2 one-thread jobs) from an
-    empty cache, and the lab/bare throughput ratio measured in the same run: the runs go in the experiment's
-    ``run_order`` (75 kPa on one worker; 100 then 50 kPa on the other), and the bare loop (the 100 kPa test's
-    cached compressed specimen, same engines and shear boundary, one ``O.run``) is started on the worker that
-    frees first once every run has started, so it steps beside the last lab run as the 100 kPa lab run
-    stepped beside the 75 kPa one (two jobs at a time throughout, no third process)."""
-    from .cards import validate_card
-    from .engine.directshear import expected_shear_steps
+    empty cache, then the lab/bare throughput ratio measured in the same run, interleaved: one process, alone
+    on the machine, alternates the lab's shear stage and a bare ``O.run`` over the first ``ratio_strain`` of
+    the 100 kPa test's shear from its cached compressed specimen, A B B A (``directshear.interleaved_throughput``),
+    so that neither the other job of the series nor a drift of the machine's speed enters the ratio. (A bare
+    loop run beside the series' last job, as before, ran mostly alone after the series ended and read 0.82 on a
+    run whose lab code had not changed from one reading 0.95.)"""
     from .lab import build_specs, run_series
     from .results import read_run
     work = tempfile.mkdtemp(prefix="bench-rockfill-", dir=out_dir)
@@ -109,33 +120,17 @@ def bench_rockfill(out_dir, quick=False) -> dict:
     os.environ["YADE_LAB_CACHE"] = cache
     try:
         specs = build_specs("rockfill-shear", quick=quick)
-        spec = specs[-1]
-        steps = expected_shear_steps(validate_card(spec.material), spec.params)
+        spec = [s for s in specs if float(s.params["normal_stress_kpa"]) == max(
+            float(x.params["normal_stress_kpa"]) for x in specs)][0]
         env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=REPO_ROOT)
-        st = {"started": 0, "finished": 0, "bare": None, "bare_started_s": None}
         t0 = time.perf_counter()
-
-        def hook(msg):
-            if msg.startswith("[batch] run "):
-                st["started"] += 1
-            elif msg.startswith("[batch] ") and msg.split(": ", 1)[-1].split()[0] in ("completed", "failed"):
-                st["finished"] += 1
-            if st["bare"] is None and st["started"] == len(specs) and st["started"] - st["finished"] == 1:
-                st["bare"] = subprocess.Popen(_bare_command(spec, cache, steps, "directshear"), stdout=subprocess.PIPE,
-                                              stderr=subprocess.PIPE, text=True, env=env, cwd=REPO_ROOT)
-                st["bare_started_s"] = time.perf_counter() - t0
-
-        summary = run_series(specs, os.path.join(work, "series"), jobs=2, log=hook)
+        summary = run_series(specs, os.path.join(work, "series"), jobs=2)
         series_wall = time.perf_counter() - t0
-        if st["bare"] is None:  # the series failed before its last round: measure the bare loop alone
-            st["bare"] = subprocess.Popen(_bare_command(spec, cache, steps, "directshear"), stdout=subprocess.PIPE,
-                                          stderr=subprocess.PIPE, text=True, env=env, cwd=REPO_ROOT)
-        out, err = st["bare"].communicate()
-        bare = _bare_result(out, err)
-        bare_end = time.perf_counter() - t0
+        proc = subprocess.run(_interleaved_command(spec, cache, ratio_strain, ratio_repeats), capture_output=True,
+                              text=True, env=env, cwd=REPO_ROOT)
+        ratio = _bare_result(proc.stdout, proc.stderr)
         run = [r for r in summary["runs"] if r["run_id"] == spec.run_id]
         res = read_run(os.path.join(work, "series", run[0]["file"])) if run else None
-        lab_rate = float(res.provenance["shear_particle_steps_per_s"]) if res else None
         runs = [{"label": r["label"], "particles": r["particles"], "wall_time_s": r["wall_time_s"],
                  "stage_wall_time_s": None, "checks_ok": r["summary"]["checks_ok"],
                  "shear_stress_at_5pct_kpa": r["summary"].get("shear_stress_at_5pct_kpa")} for r in summary["runs"]]
@@ -143,6 +138,7 @@ def bench_rockfill(out_dir, quick=False) -> dict:
             rr = read_run(os.path.join(work, "series", [x for x in summary["runs"] if x["label"] == r["label"]][0]["file"]))
             r["stage_wall_time_s"] = rr.provenance.get("stage_wall_time_s")
             r["stage_steps"] = rr.provenance.get("stage_steps")
+            r["shear_particle_steps_per_s_in_series"] = rr.provenance.get("shear_particle_steps_per_s")
             r["porosity_at_shear_start"] = rr.provenance.get("porosity_at_shear_start")
             r["compression_stages"] = [{k: st.get(k) for k in ("stage_kpa", "steps", "cached", "wall_time_s", "porosity")}
                                        for st in rr.provenance.get("compression_stages") or []]
@@ -158,13 +154,10 @@ def bench_rockfill(out_dir, quick=False) -> dict:
                 "failed": len(summary["failed"]), "deposition": {k: prep.get(k) for k in (
                     "steps", "wall_time_s", "porosity", "surface_height_m", "kinetic_over_released_energy")},
                 "series": {k: summary["series"].get(k) for k in ("table", "mohr_coulomb")},
-                "ratio_test": {"label": run[0]["label"] if run else None, "shear_steps_lab": (
-                    res.provenance["stage_steps"]["shear"] if res else None), "shear_steps_bare": bare["steps"],
-                               "lab_particle_steps_per_s": lab_rate,
-                               "bare_particle_steps_per_s": bare["particle_steps_per_s"],
-                               "lab_over_bare": lab_rate / bare["particle_steps_per_s"] if lab_rate else None,
-                               "bare_started_at_s": st["bare_started_s"], "bare_finished_at_s": bare_end,
-                               "target": 0.9},
+                "ratio_test": dict(ratio, label=run[0]["label"] if run else None, target=0.9,
+                                   method="one process after the series, alone: lab shear stage and bare O.run "
+                                          "alternated A B B A over the first shear strain share, same cached "
+                                          "compressed specimen"),
                 "yade_version": res.provenance["yade_version"] if res else None,
                 "lab_version": res.provenance["lab_version"] if res else None,
                 "series_output": keep,

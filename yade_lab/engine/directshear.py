@@ -742,6 +742,35 @@ def bare_shear_throughput(card, params, seed, cache_dir, steps: int) -> dict:
     return {"particles": n, "steps": int(steps), "wall_time_s": wall, "particle_steps_per_s": n * steps / wall}
 
 
+def interleaved_throughput(card, params, seed, cache_dir, strain: float = 0.01, repeats: int = 2) -> dict:
+    """Lab against bare YADE in one process, alternated A B B A (``repeats`` = 2) so that a drift of the machine's
+    speed cancels: A = the lab's shear stage (``run_direct_shear``: servo, records, checks) over the first
+    ``strain`` of the shear with ``records`` scaled to that share, B = ``bare_shear_throughput`` for as many
+    steps, both from the same cached compressed specimen (``compressed_specimen``; loading it is outside the
+    timed part). Returns the per-segment particle-steps/s and ratio = mean(lab) / mean(bare)."""
+    p = dict(params, shear_strain_max=float(strain),
+             records=max(5, int(round(params["records"] * float(strain) / params["shear_strain_max"]))))
+    order = []
+    for i in range(int(repeats)):
+        order += ["lab", "bare"] if i % 2 == 0 else ["bare", "lab"]
+    segments, steps = [], None
+    for kind in order:
+        if kind == "lab" or steps is None:
+            res = run_direct_shear(card, p, seed, cache_dir)
+            steps = res["info"]["stage_steps"]["shear"]
+            if kind == "lab":
+                segments.append({"kind": "lab", "steps": steps,
+                                 "particle_steps_per_s": res["info"]["shear_particle_steps_per_s"]})
+                continue
+        b = bare_shear_throughput(card, p, seed, cache_dir, steps)
+        segments.append({"kind": "bare", "steps": b["steps"], "particle_steps_per_s": b["particle_steps_per_s"]})
+    lab = [s["particle_steps_per_s"] for s in segments if s["kind"] == "lab"]
+    bare = [s["particle_steps_per_s"] for s in segments if s["kind"] == "bare"]
+    return {"strain": float(strain), "order": order, "segments": segments,
+            "lab_particle_steps_per_s": float(np.mean(lab)), "bare_particle_steps_per_s": float(np.mean(bare)),
+            "lab_over_bare": float(np.mean(lab) / np.mean(bare))}
+
+
 def _checks(series, params, conv, escaped) -> dict:
     target = params["normal_stress_kpa"] * 1e3
     sn = series["normal_stress"][1:]

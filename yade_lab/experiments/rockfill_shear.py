@@ -44,7 +44,11 @@ PARAMS = {
     "servo_integral": Param(0.1, "-", "integral gain of the servo (fraction of the proportional velocity "
                                       "accumulated per chunk)", minimum=0.0, maximum=1.0),
     "servo_chunk": Param(20, "-", "steps between servo updates", minimum=1, maximum=100000, kind="int"),
-    "settle_window": Param(2000, "-", "steps over which the top disk must have stopped", minimum=10, kind="int"),
+    "settle_window": Param(1000, "-", "steps over which the top disk must have stopped (1,000 steps = 0.08 s at "
+                                      "full size: with settle_displacement 0.002 d a creep rate below 1.2 % of "
+                                      "the 75 kPa shear velocity; the creep decays with ~840 steps, so the "
+                                      "settlement still to come is ~0.002 d; 2,000 until 2026-12-15)",
+                           minimum=10, kind="int"),
     "settle_displacement": Param(0.002, "d", "largest top disk movement over settle_window, in particle "
                                              "diameters", minimum=1e-6, maximum=1.0),
     "unbalanced_tolerance": Param(0.02, "-", "unbalanced force ratio for equilibrium at the end of compression",
