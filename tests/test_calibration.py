@@ -275,6 +275,23 @@ def test_optimizer_with_noise_and_tolerance():
     assert "tolerance" in res.stop_reason and len(calls) < 30
 
 
+def test_start_design_default_local_and_given_points():
+    from scipy.stats import qmc
+    from yade_lab.calibration.optimize import start_design
+    space = _space()
+    start = space.to_unit({"a": 0.9, "b": 1e3})
+    default = start_design(space, start, 5, seed=3)
+    lhs = qmc.LatinHypercube(d=2, seed=3).random(4)
+    assert np.allclose(default[0], space.round(start))   # unchanged: the start and a hypercube of the box
+    assert np.allclose(default[1:], [space.round(u) for u in lhs])
+    extra = space.to_unit({"a": 0.5, "b": 2e3})
+    local = start_design(space, start, 5, seed=3, design=[extra, start], design_radius=0.1)
+    assert len(local) == 5 and np.allclose(local[1], space.round(extra))   # the start is not repeated
+    c = space.round(start)
+    for u in local[2:]:
+        assert np.all(u >= np.maximum(0, c - 0.1) - 1e-6) and np.all(u <= np.minimum(1, c + 0.1) + 1e-6)
+
+
 def test_surrogate_recovers_a_quadratic_and_its_jacobian():
     rng = np.random.default_rng(0)
     U = rng.uniform(0, 1, (30, 2))

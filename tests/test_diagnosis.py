@@ -275,6 +275,7 @@ def test_mean_curve_of_repeated_specimens():
     ({"min_score": 2}, "diagnosis.min_score"),
     ({"effects": ["crushing"]}, "diagnosis.effects"),
     ({"probe": {"friction": 0.3}}, "diagnosis.probe"),
+    ({"max_noise_ratio": 0}, "diagnosis.max_noise_ratio"),
 ])
 def test_bad_diagnosis_options(tmp_path, opts, key):
     path = _case(tmp_path, {}, {}, diagnosis=opts)
@@ -306,6 +307,29 @@ def test_workflow_names_hidden_bonds(tmp_path):
     assert os.path.exists(doc["report"]) and all(os.path.exists(p) for p in doc["plots"])
     text = open(doc["report"]).read()
     assert "bond_cohesion" in text and "Cost" in text
+
+
+def test_compensating_friction_small_budget_still_finds_the_bonds(tmp_path):
+    """The YADE bond proof's situation: the calibration raised friction (0.15 hidden) to fake the bonds'
+    strength, and the budgets are small (6 points, 8 with the effect). The recalibration must start
+    where the probes point, friction stepped back down with the bonds on (it started at the raised
+    friction before, and 7 to 8 points then reached gap 0.20 of 0.39 with a bond strength of 5.1e4)."""
+    path = _case(tmp_path, {"bond_strength": 1.1e5, "bond_stiffness": 1e9, "friction": 0.15}, {"friction": 0.3},
+                 diagnosis={"budget_existing": 6, "budget_effect": 8, "effects": ["rolling_resistance", "bond_cohesion"]})
+    raw = yaml.safe_load(open(path))
+    raw["parameters"] = {"friction": [0.05, 1.0]}
+    open(path, "w").write(yaml.safe_dump(raw))
+    res = diagnose(path, str(tmp_path / "out"), log=lambda *_: None, model_factory=AnalyticModel)
+    doc = res["json"]
+    assert doc["calibrated_existing"]["friction"] > 0.4                 # friction compensates
+    bond = next(c for c in doc["candidates"] if c["effect"] == "bond_cohesion")
+    assert bond["existing_step"]["friction"] < -0.2                      # the probes undo it ...
+    first = res["stages"]["calibrate_bond_cohesion"]["parameters"]["friction"]["start"]
+    assert first < doc["calibrated_existing"]["friction"] - 0.2          # ... and the recalibration starts there
+    assert bond["score"] >= 0.9
+    assert doc["missing_effect"] == "bond_cohesion"
+    assert doc["gap_after"] <= 0.3 * doc["gap_before"]
+    assert doc["added_parameters"]["bond_strength"] == pytest.approx(1.1e5, rel=0.2)
 
 
 def test_workflow_names_hidden_rolling_resistance(tmp_path):

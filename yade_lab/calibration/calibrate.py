@@ -31,7 +31,9 @@ from .plots import plot_fit, plot_history
 
 
 def calibrate(case, out: str, store: str | None = None, jobs: int | None = None, budget: int | None = None,
-              log=print, model=None, refine_model=None) -> dict:
+              log=print, model=None, refine_model=None, design=None, design_radius: float | None = None) -> dict:
+    """``design`` (list of parameter dicts) and ``design_radius`` shape the optimiser's start design
+    (``optimize.start_design``; default: the start point and a Latin hypercube over the whole box)."""
     t0 = time.perf_counter()
     os.makedirs(out, exist_ok=True)
     store = store or case.store or os.path.join(out, "points")
@@ -67,7 +69,8 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
         f"budget {budget} points, {model.jobs if hasattr(model, 'jobs') else 1} parallel job(s); store {store}")
     start_u = space.to_unit(case.start_values)
     res = optimize(evaluate, space, start_u, budget=budget, batch=case.batch, initial_points=case.initial_points,
-                   tolerance=case.tolerance, seed=case.seed, log=log)
+                   tolerance=case.tolerance, seed=case.seed, log=log,
+                   design=[space.to_unit(p) for p in design or []], design_radius=design_radius)
     first, best = res.history[0], res.best_point
     sim_before, ev_before = cache[tuple(np.round(first["u"], 12))]
     sim_after, ev_after = cache[tuple(np.round(best["u"], 12))]

@@ -7,7 +7,9 @@ response-surface methodology of DEM calibration, built on scipy and numpy:
 
 1. **Design.** The starting point and a Latin hypercube (``scipy.stats.qmc.LatinHypercube``,
    seeded) of ``initial_points - 1`` points over the whole parameter box, in unit coordinates
-   (log10 of the value for log-scaled parameters), evaluated together.
+   (log10 of the value for log-scaled parameters), evaluated together. A caller that trusts its
+   start (the diagnosis' recalibration with an effect) may add given points and confine the
+   hypercube to start +- ``design_radius`` (``start_design``).
 2. **Response surfaces.** Every normalised residual r_k of the objective (objective.py) gets its
    own surface: a quadratic (linear while too few points are near) in the parameters, fitted by
    kernel-weighted least squares to all evaluated points, the kernel a Gaussian of width 2*Delta
@@ -161,20 +163,40 @@ class Result:
         return self.history[self.best]
 
 
+def start_design(space: Space, start_u, n0: int, seed: int = 1, design=None, design_radius: float | None = None) -> list:
+    """The optimiser's first batch: the start point, then the given ``design`` points (unit
+    coordinates; duplicates dropped), then a Latin hypercube filling it up to ``n0`` points, over the
+    whole unit box, or (``design_radius``) over the box start +- radius cut to [0, 1], for a
+    recalibration that starts from an estimate it trusts."""
+    d = space.dim
+    pts = [space.round(start_u)]
+    for u in design or []:
+        u = space.round(np.clip(np.asarray(u, float), 0.0, 1.0))
+        if len(pts) < n0 and all(np.max(np.abs(u - p)) >= 1e-6 for p in pts):
+            pts.append(u)
+    n_lhs = n0 - len(pts)
+    if n_lhs > 0:
+        lhs = qmc.LatinHypercube(d=d, seed=seed).random(n_lhs)
+        if design_radius is not None:
+            c = np.asarray(pts[0], float)
+            lo, hi = np.maximum(0.0, c - design_radius), np.minimum(1.0, c + design_radius)
+            lhs = lo + lhs * (hi - lo)
+        pts += [space.round(u) for u in lhs]
+    return pts
+
+
 def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initial_points: int | None = None,
              tolerance: float = 0.0, seed: int = 1, delta0: float = 0.25, min_delta: float = 0.04,
-             min_bandwidth: float = 0.15, log=print) -> Result:
+             min_bandwidth: float = 0.15, log=print, design=None, design_radius: float | None = None) -> Result:
     """Minimise J over the unit box (see the module docstring); ``evaluate(list of u) -> list of
-    (residuals array, weights array)``."""
+    (residuals array, weights array)``. ``design``, ``design_radius``: see ``start_design`` (default:
+    the start point and a Latin hypercube over the whole box)."""
     d = space.dim
     rng = np.random.default_rng(seed)
     res = Result()
     n0 = initial_points or max(2 * d + 1, 4)
     n0 = max(1, min(n0, budget))
-    design = [space.round(start_u)]
-    if n0 > 1:
-        lhs = qmc.LatinHypercube(d=d, seed=seed).random(n0 - 1)
-        design += [space.round(u) for u in lhs]
+    design = start_design(space, start_u, n0, seed, design, design_radius)
     weights = None
 
     def run(points, batch_no):

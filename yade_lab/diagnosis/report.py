@@ -290,7 +290,8 @@ def build_markdown(result: dict, doc: dict, plots: dict) -> str:
              "candidate is then also tried in a short recalibration with its parameters freed (`score` = 1 - "
              "(gap after / gap before)^2 at the main seed). "
              f"An effect is added only if it scores at least {result['thresholds']['min_score']:.0%} and, fully "
-             f"recalibrated, cuts the gap by at least {result['thresholds']['min_reduction']:.0%}.")
+             f"recalibrated, cuts the gap by at least {result['thresholds']['min_reduction']:.0%} and leaves at most "
+             f"{result['thresholds'].get('max_noise_ratio', 2.0):g} noise gaps.")
     L.append("")
     if result["candidates"]:
         L.append("| rank | effect | score | linear score | step (probe units) | estimate | gap after | status |")

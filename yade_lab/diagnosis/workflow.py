@@ -30,14 +30,17 @@ The workflow sees the case's measured CSV files and its starting card, nothing e
    ``sqrt(with)`` the gap after adding it (``gap_after`` of a candidate not recalibrated, marked
    ``predicted``).
    Then each ranked candidate gets a short *screening recalibration* (its free parameters and the
-   existing ones from the calibrated point and the estimate, ``budget_screen`` points at the main
-   seed): ``score = 1 - (gap_screen / gap_calibrated)^2``, the ranking's final score (the linear one
+   existing ones, ``budget_screen`` points at the main seed, starting at the linear prediction: the
+   effect at its estimate and the existing parameters moved by the fit's step beta; the design's
+   second point the calibrated values with the effect at its estimate, the rest a Latin hypercube
+   within ``DESIGN_RADIUS`` of the start): ``score = 1 - (gap_screen / gap_calibrated)^2``, the ranking's final score (the linear one
    is kept as ``linear_score``), since the existing parameters may have compensated for the missing
    effect at the calibrated point, where the linear signature then misleads.
 4. **Add the best effect** when its score is at least ``MIN_SCORE`` (0.5): recalibrate its free
    parameters together with the existing ones (``calibration.calibrate`` on a case whose card has the
-   effect on; starting at the calibrated values and the estimate). It is accepted when the measured
-   gap falls by at least ``MIN_REDUCTION`` (30 %, gap_after <= 0.7 gap_before); otherwise the next
+   effect on; the same start and design as the screening). It is accepted when the measured gap
+   falls by at least ``MIN_REDUCTION`` (30 %, gap_after <= 0.7 gap_before) to at most
+   ``MAX_NOISE_RATIO`` (2) noise gaps of the final model; otherwise the next
    candidate above ``MIN_SCORE`` is tried (at most ``max_tries``, 2). When none qualifies the result
    is null with the explanation, never the least bad candidate.
 5. **Re-simulate** the final model at the same seeds: ``gap_after`` per region and overall, in the
@@ -52,6 +55,7 @@ Case file: the calibration's case format (``calibration/case.py``), plus an opti
       effects: [rolling_resistance, bond_cohesion]   # candidates (default: every available effect off in the card)
       min_score: 0.5
       min_reduction: 0.3
+      max_noise_ratio: 2      # accepted only if the gap left is at most this many noise gaps
       max_tries: 2
       rank_within_noise: true # still compute the candidates' scores when the data are explained (report only)
       probe: {rolling_resistance: 0.1}               # probe values by card key (default: effects.py)
@@ -82,11 +86,18 @@ from . import regions as rg
 
 MIN_SCORE = 0.5
 MIN_REDUCTION = 0.3
+#: an added effect *explains* the disagreement only if the gap left after it is at most this many
+#: noise gaps (of the final model); a cut by 30 % that leaves the model many noise gaps off is the
+#: least bad candidate, not the missing physics
+MAX_NOISE_RATIO = 2.0
 MAX_TRIES = 2
 JACOBIAN_BANDWIDTH = 0.25
+#: the recalibration with an effect starts from the ranking's estimate: its Latin-hypercube design fills
+#: the box start +- this (unit coordinates), not the whole parameter box
+DESIGN_RADIUS = 0.25
 
 OPTION_KEYS = ("budget_existing", "budget_effect", "budget_screen", "effects", "min_score", "min_reduction",
-               "max_tries", "rank_within_noise", "probe", "screen", "signature_seeds")
+               "max_noise_ratio", "max_tries", "rank_within_noise", "probe", "screen", "signature_seeds")
 
 
 # --- the case -------------------------------------------------------------------------------------
@@ -123,6 +134,10 @@ def load_diagnosis_case(path):
     for k in ("min_score", "min_reduction"):
         if k in opts and (isinstance(opts[k], bool) or not isinstance(opts[k], (int, float)) or not 0 <= opts[k] <= 1):
             raise LabInputError(path, f"diagnosis.{k}", f"must be a number in [0, 1], got {opts[k]!r}")
+    if "max_noise_ratio" in opts and (isinstance(opts["max_noise_ratio"], bool)
+                                      or not isinstance(opts["max_noise_ratio"], (int, float))
+                                      or not opts["max_noise_ratio"] > 0):
+        raise LabInputError(path, "diagnosis.max_noise_ratio", f"must be a number > 0, got {opts['max_noise_ratio']!r}")
     if "effects" in opts:
         if not isinstance(opts["effects"], list) or any(e not in fx.EFFECTS for e in opts["effects"]):
             raise LabInputError(path, "diagnosis.effects", f"must be a list of effects from: {', '.join(fx.EFFECTS)}")
@@ -326,6 +341,7 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
     counter = Counter()
     min_score = float(opts.get("min_score", MIN_SCORE))
     min_reduction = float(opts.get("min_reduction", MIN_REDUCTION))
+    max_noise_ratio = float(opts.get("max_noise_ratio", MAX_NOISE_RATIO))
     max_tries = int(opts.get("max_tries", MAX_TRIES))
     existing, dropped = existing_parameters(case, opts)
     if dropped:
@@ -445,12 +461,22 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
             cand.update(gap_after=round(res["gap"]["overall"], 4), gap_after_kind="recalibrated",
                         recalibrated=res["summary"], status="recalibrated")
             stages[f"calibrate_{e.name}"] = res["summary"]
-            if res["gap"]["overall"] <= (1.0 - min_reduction) * gap_before["overall"]:
+            chk = rg.within_noise(res["feats"], res["sigma"], len(seeds))
+            cand["noise_gap_after"] = round(chk["noise_gap"], 4)
+            cut = res["gap"]["overall"] <= (1.0 - min_reduction) * gap_before["overall"]
+            near_noise = res["gap"]["overall"] <= max_noise_ratio * chk["noise_gap"]
+            if cut and near_noise:
                 missing = e.name
                 final = res
                 cand["status"] = "accepted"
                 break
             cand["status"] = "rejected"
+            cand["note"] = "; ".join(
+                ([] if cut else [f"the gap fell by {1 - res['gap']['overall'] / gap_before['overall']:.0%} only, "
+                                 f"under the {min_reduction:.0%} required"])
+                + ([] if near_noise else [f"the gap left ({res['gap']['overall']:.3g}) is "
+                                          f"{res['gap']['overall'] / chk['noise_gap']:.1f} noise gaps, more than "
+                                          f"{max_noise_ratio:g}: it does not explain the disagreement"]))
         if missing:
             c = next(c for c in candidates if c["effect"] == missing)
             explanation = (f"The calibrated model without new physics misses the data by more than the DEM noise "
@@ -470,7 +496,10 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
         else:
             explanation = (f"The calibrated model misses the data by more than the DEM noise (gap "
                            f"{gap_before['overall']:.3g}); the candidates {', '.join(tried)} were added and recalibrated "
-                           f"but none reduced the gap by at least {min_reduction:.0%}, so none is named.")
+                           f"but none reduced the gap by at least {min_reduction:.0%} to within {max_noise_ratio:g} "
+                           f"noise gaps ("
+                           + "; ".join(f"{c['effect']}: {c.get('note', '')}" for c in candidates if c["effect"] in tried)
+                           + "): none of the lab's effects explains the disagreement, so none is named.")
     log(f"[diagnose] {'missing effect: ' + missing if missing else 'no missing effect named'}")
     if final.get("effect") is None:
         gap_after = gap_before
@@ -483,7 +512,8 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
         "feats_before": feats1, "sigma": sigma, "noise_check": noise_check, "gap_before": gap_before,
         "sims_before": sims1, "candidates": candidates, "missing_effect": missing, "explanation": explanation,
         "final": final, "gap_after": gap_after, "stages": stages, "jacobian": J.tolist(),
-        "thresholds": {"min_score": min_score, "min_reduction": min_reduction, "max_tries": max_tries,
+        "thresholds": {"min_score": min_score, "min_reduction": min_reduction, "max_noise_ratio": max_noise_ratio,
+                       "max_tries": max_tries,
                        "z_noise": rg.Z_NOISE, "noise_floor": rg.NOISE_FLOOR},
         "counts": counter.totals(), "wall_time_s": round(time.perf_counter() - t0, 1), "store": store,
         "candidate_effects": [e.to_dict(case.card, measured) for e in candidates_fx],
@@ -512,11 +542,21 @@ def _recalibrate_with(effect, cand, case, existing, theta1, measured, opts, stor
     free_names = [p.name for p in effect.parameters if p.free]
     card_on = case.card.with_values(**{k: v for k, v in on.items() if k not in free_names})
     params = []
+    # the start: the ranking's linear prediction, the effect at its estimate *and* the existing parameters
+    # stepped as the linearised fit moved them (their compensation for the missing effect undone); the
+    # calibrated values with the effect at its estimate are the design's second point
+    step = cand.get("existing_step") or {}
+    space1 = Space(existing)
+    u_step = {}
     for p in existing:
-        params.append(dataclasses.replace(p, start=min(p.upper, max(p.lower, float(theta1[p.name])))))
+        u = space1.parameters[space1.names.index(p.name)].to_unit(float(theta1[p.name]))
+        u_step[p.name] = p.from_unit(min(1.0, max(0.0, u + float(step.get(p.name, 0.0)))))
+        params.append(dataclasses.replace(p, start=u_step[p.name]))
     for p in effect.parameters:
         if p.free:
             params.append(FreeParameter(p.name, p.lower, p.upper, p.scale, p.clip(float(on[p.name]))))
+    unstepped = {p.name: p.start for p in params}
+    unstepped.update({p.name: min(p.upper, max(p.lower, float(theta1[p.name]))) for p in existing})
     d = len(params)
     budget = int(budget or opts.get("budget_effect") or (6 + 4 * d))
     # the screening and the full recalibration share the start design: same initial_points
@@ -527,7 +567,7 @@ def _recalibrate_with(effect, cand, case, existing, theta1, measured, opts, stor
     log(f"[diagnose] adding {effect.name}: calibrating {', '.join(p.name for p in params)} together "
         f"(start {', '.join(f'{p.name}={p.start:.4g}' for p in params)}), budget {budget} points")
     cal = calibrate(case_e, os.path.join(out, f"{stage}-{effect.name}"), store=store, jobs=jobs,
-                    budget=budget, log=log, model=model)
+                    budget=budget, log=log, model=model, design=[unstepped], design_radius=DESIGN_RADIUS)
     theta = {k: v["calibrated"] for k, v in cal["parameters"].items()}
     feats, sigma, sims = evaluate_at(model, case_e, theta, seeds)
     g = rg.gap(feats)
