@@ -546,12 +546,9 @@ def _recalibrate_with(effect, cand, case, existing, theta1, measured, opts, stor
     # stepped as the linearised fit moved them (their compensation for the missing effect undone); the
     # calibrated values with the effect at its estimate are the design's second point
     step = cand.get("existing_step") or {}
-    space1 = Space(existing)
-    u_step = {}
     for p in existing:
-        u = space1.parameters[space1.names.index(p.name)].to_unit(float(theta1[p.name]))
-        u_step[p.name] = p.from_unit(min(1.0, max(0.0, u + float(step.get(p.name, 0.0)))))
-        params.append(dataclasses.replace(p, start=u_step[p.name]))
+        u = p.to_unit(min(p.upper, max(p.lower, float(theta1[p.name])))) + float(step.get(p.name, 0.0))
+        params.append(dataclasses.replace(p, start=p.from_unit(min(1.0, max(0.0, u)))))
     for p in effect.parameters:
         if p.free:
             params.append(FreeParameter(p.name, p.lower, p.upper, p.scale, p.clip(float(on[p.name]))))
