@@ -302,6 +302,10 @@ def build_markdown(result: dict, doc: dict, plots: dict) -> str:
                      f"{_f(cd.get('alpha'), '.2g')} | {est or '-'} | "
                      f"{_f(cd['gap_after'])} ({cd.get('gap_after_kind', '-')}) | {cd['status']} |")
         L.append("")
+        for cd in result["candidates"]:
+            if cd.get("status") == "rejected" and cd.get("note"):
+                L.append(f"- `{cd['effect']}` rejected: {cd['note']}.")
+        L.append("")
         L.append("Signatures per region (RMS change of the normalised features at the probe value):")
         L.append("")
         regs = list(result["gap_before"]["regions"])
