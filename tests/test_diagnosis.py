@@ -351,7 +351,9 @@ def test_workflow_control_is_null(tmp_path):
 
 
 def test_workflow_unexplained_is_null(tmp_path):
-    """Data no candidate can produce (strength falling with confinement) are not blamed on an effect."""
+    """Data no candidate can produce (a strength that does not grow with confinement) are not blamed on an
+    effect. Bonds with a low friction do come closer (the gap falls by about 40 %), but leave it some 20
+    noise gaps off: the least bad candidate, not the missing physics (``max_noise_ratio``)."""
     path = _case(tmp_path, {"friction": 0.3}, {"friction": 0.15},
                  diagnosis={"budget_existing": 8, "budget_effect": 10})
     # overwrite the measured data: the strength line decreases with the confining stress
@@ -366,6 +368,7 @@ def test_workflow_unexplained_is_null(tmp_path):
     assert doc["missing_effect"] is None
     assert doc["gap_after"] == doc["gap_before"]
     assert "none" in doc["explanation"].lower() or "no candidate" in doc["explanation"].lower()
+    assert all(c["status"] != "accepted" for c in doc["candidates"])
 
 
 def test_workflow_sparse_end_strengths_name_rolling_resistance(tmp_path):
