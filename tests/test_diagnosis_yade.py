@@ -37,7 +37,9 @@ BOND_FACTOR = 1.6
 #: and nothing was named. The proof needs larger specimens or replicated data (open, issue 8).
 HIDDEN_BOND = 1.1e5
 #: the named-effect proofs: "measured" curves are the mean of this many specimens (seeds 11, 1011,
-#: 2011), as a laboratory repeats a test, on specimens twice the control's size
+#: 2011), as a laboratory repeats a test, on specimens twice the control's size. Measured 2026-12-15
+#: (session 5, after the recalibration started at the probes' linear prediction): passes, gap 0.409 ->
+#: 0.0898, bond strength 1.128e5 Pa, 519 s of diagnosis on one core (docs/diagnosis.md)
 DATA_SPECIMENS = 3
 BOND_SETS = dict(TRIAXIAL_SETS, n_particles=500)
 #: the recovered rolling-resistance coefficient must lie within this of the hidden one
