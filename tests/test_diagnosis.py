@@ -246,6 +246,15 @@ def test_effects_registry():
         assert ps.is_on(bare.with_values(**ps.probe_values(bare, meas)))
 
 
+def test_effect_switched_off_by_a_recalibration():
+    rr, bond = fx.get_effect("rolling_resistance"), fx.get_effect("bond_cohesion")
+    assert rr.is_off_at({"friction": 0.3, "rolling_resistance": 0.0})
+    assert not rr.is_off_at({"friction": 0.3, "rolling_resistance": 0.05})
+    assert bond.is_off_at({"friction": 0.3, "bond_strength": 2.0e4})     # off (0) lies below the box
+    assert not bond.is_off_at({"friction": 0.3, "bond_strength": 5.0e4})
+    assert not rr.is_off_at({"friction": 0.3})                            # no effect parameter given
+
+
 def test_hidden_strip_removes_origin():
     c = Curve("triaxial", {"drainage": "drained", "confining_stress_kpa": 100.0, "run_id": "abc", "seed": 7,
                            "source": "simulated by yade-lab"},

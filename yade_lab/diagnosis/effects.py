@@ -94,6 +94,24 @@ class Effect:
             return False
         return any(float(card.get(p.name, p.off) or 0.0) != p.off for p in self.parameters if p.free)
 
+    def is_off_at(self, values: dict) -> bool:
+        """True when a recalibration left every free parameter of the effect at its off value (or, where
+        the off value lies below the calibration box, at the box's lower bound): the effect is then not
+        in the model, and whatever that recalibration gained came from the existing parameters."""
+        free = [p for p in self.parameters if p.free and p.name in values]
+        if not free:
+            return False
+        for p in free:
+            v = float(values[p.name])
+            if v == p.off:
+                continue
+            if p.off < p.lower and v <= p.lower * (1 + 1e-6):
+                continue
+            if p.off == p.lower and abs(v - p.off) <= 1e-6 * (p.upper - p.lower):
+                continue
+            return False
+        return True
+
     def probe_values(self, card, measured) -> dict:
         """Card values switching the effect on at its probe level (the signature run)."""
         vals = dict(self.switch)

@@ -437,6 +437,12 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
                 cand["screen"] = {"gap": round(g, 4), "gap_calibrated_main_seed": round(g_main, 4),
                                   "points": res["summary"]["points"], "parameters": res["params"]}
                 cand["score"] = round(max(0.0, 1.0 - (g / g_main) ** 2) if g_main > 0 else 0.0, 4)
+                if e.is_off_at(res["params"]):
+                    # the recalibration switched the effect off: its gain is the existing parameters' own
+                    cand["screen"]["gain_without_effect"] = cand["score"]
+                    cand["score"] = 0.0
+                    cand["note"] = ("its screening recalibration switched it off (the gap fell by recalibrating "
+                                    "the existing parameters alone)")
                 cand["gap_after"] = round(g, 4)
                 cand["gap_after_kind"] = "screened"
                 log(f"[diagnose]   {e.name}: screening recalibration gap {g:.3g} (calibrated {g_main:.3g}): "
@@ -465,7 +471,8 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
             cand["noise_gap_after"] = round(chk["noise_gap"], 4)
             cut = res["gap"]["overall"] <= (1.0 - min_reduction) * gap_before["overall"]
             near_noise = res["gap"]["overall"] <= max_noise_ratio * chk["noise_gap"]
-            if cut and near_noise:
+            present = not e.is_off_at(res["params"])
+            if cut and near_noise and present:
                 missing = e.name
                 final = res
                 cand["status"] = "accepted"
@@ -476,7 +483,8 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
                                  f"under the {min_reduction:.0%} required"])
                 + ([] if near_noise else [f"the gap left ({res['gap']['overall']:.3g}) is "
                                           f"{res['gap']['overall'] / chk['noise_gap']:.1f} noise gaps, more than "
-                                          f"{max_noise_ratio:g}: it does not explain the disagreement"]))
+                                          f"{max_noise_ratio:g}: it does not explain the disagreement"])
+                + ([] if present else ["the recalibration switched the effect off"]))
         if missing:
             c = next(c for c in candidates if c["effect"] == missing)
             explanation = (f"The calibrated model without new physics misses the data by more than the DEM noise "
