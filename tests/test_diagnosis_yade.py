@@ -13,8 +13,9 @@ from yade_lab.cards import load_card
 from yade_lab.diagnosis import hidden
 from yade_lab.diagnosis.workflow import diagnose
 
-# Not yet verified end to end on this machine (the 2 shared cores were saturated while the engine was
-# changing under the runs): opt in with YADE_LAB_DIAGNOSIS_PROOF=1 until they are.
+# Minutes of YADE each, so opt in with YADE_LAB_DIAGNOSIS_PROOF=1 (make diagnosis-proof). Measured on
+# 2026-12-15 (session 5, one core each): bonds pass (559 s), control passes (538 s); the rolling proof
+# was last measured in session 2 (within noise at 360 spheres: fails).
 pytestmark = pytest.mark.skipif(not os.environ.get("YADE_LAB_DIAGNOSIS_PROOF"),
                                 reason="hidden-effect proof: set YADE_LAB_DIAGNOSIS_PROOF=1 (minutes of YADE)")
 
