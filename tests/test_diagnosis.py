@@ -246,6 +246,15 @@ def test_effects_registry():
         assert ps.is_on(bare.with_values(**ps.probe_values(bare, meas)))
 
 
+def test_effect_switched_off_by_a_recalibration():
+    rr, bond = fx.get_effect("rolling_resistance"), fx.get_effect("bond_cohesion")
+    assert rr.is_off_at({"friction": 0.3, "rolling_resistance": 0.0})
+    assert not rr.is_off_at({"friction": 0.3, "rolling_resistance": 0.05})
+    assert bond.is_off_at({"friction": 0.3, "bond_strength": 2.0e4})     # off (0) lies below the box
+    assert not bond.is_off_at({"friction": 0.3, "bond_strength": 5.0e4})
+    assert not rr.is_off_at({"friction": 0.3})                            # no effect parameter given
+
+
 def test_hidden_strip_removes_origin():
     c = Curve("triaxial", {"drainage": "drained", "confining_stress_kpa": 100.0, "run_id": "abc", "seed": 7,
                            "source": "simulated by yade-lab"},
@@ -275,6 +284,7 @@ def test_mean_curve_of_repeated_specimens():
     ({"min_score": 2}, "diagnosis.min_score"),
     ({"effects": ["crushing"]}, "diagnosis.effects"),
     ({"probe": {"friction": 0.3}}, "diagnosis.probe"),
+    ({"max_noise_ratio": 0}, "diagnosis.max_noise_ratio"),
 ])
 def test_bad_diagnosis_options(tmp_path, opts, key):
     path = _case(tmp_path, {}, {}, diagnosis=opts)
@@ -308,6 +318,29 @@ def test_workflow_names_hidden_bonds(tmp_path):
     assert "bond_cohesion" in text and "Cost" in text
 
 
+def test_compensating_friction_small_budget_still_finds_the_bonds(tmp_path):
+    """The YADE bond proof's situation: the calibration raised friction (0.15 hidden) to fake the bonds'
+    strength, and the budgets are small (6 points, 8 with the effect). The recalibration must start
+    where the probes point, friction stepped back down with the bonds on (it started at the raised
+    friction before, and 7 to 8 points then reached gap 0.20 of 0.39 with a bond strength of 5.1e4)."""
+    path = _case(tmp_path, {"bond_strength": 1.1e5, "bond_stiffness": 1e9, "friction": 0.15}, {"friction": 0.3},
+                 diagnosis={"budget_existing": 6, "budget_effect": 8, "effects": ["rolling_resistance", "bond_cohesion"]})
+    raw = yaml.safe_load(open(path))
+    raw["parameters"] = {"friction": [0.05, 1.0]}
+    open(path, "w").write(yaml.safe_dump(raw))
+    res = diagnose(path, str(tmp_path / "out"), log=lambda *_: None, model_factory=AnalyticModel)
+    doc = res["json"]
+    assert doc["calibrated_existing"]["friction"] > 0.4                 # friction compensates
+    bond = next(c for c in doc["candidates"] if c["effect"] == "bond_cohesion")
+    assert bond["existing_step"]["friction"] < -0.2                      # the probes undo it ...
+    first = res["stages"]["calibrate_bond_cohesion"]["parameters"]["friction"]["start"]
+    assert first < doc["calibrated_existing"]["friction"] - 0.2          # ... and the recalibration starts there
+    assert bond["score"] >= 0.9
+    assert doc["missing_effect"] == "bond_cohesion"
+    assert doc["gap_after"] <= 0.3 * doc["gap_before"]
+    assert doc["added_parameters"]["bond_strength"] == pytest.approx(1.1e5, rel=0.2)
+
+
 def test_workflow_names_hidden_rolling_resistance(tmp_path):
     # friction alone saturates below the measured strength (as for the paper's rockfill at mu = 1)
     res, doc = _run(tmp_path, {"rolling_resistance": 0.2, "friction": 0.6}, {"friction": 0.6})
@@ -327,7 +360,9 @@ def test_workflow_control_is_null(tmp_path):
 
 
 def test_workflow_unexplained_is_null(tmp_path):
-    """Data no candidate can produce (strength falling with confinement) are not blamed on an effect."""
+    """Data no candidate can produce (a strength that does not grow with confinement) are not blamed on an
+    effect. Bonds with a low friction do come closer (the gap falls by about 40 %), but leave it some 20
+    noise gaps off: the least bad candidate, not the missing physics (``max_noise_ratio``)."""
     path = _case(tmp_path, {"friction": 0.3}, {"friction": 0.15},
                  diagnosis={"budget_existing": 8, "budget_effect": 10})
     # overwrite the measured data: the strength line decreases with the confining stress
@@ -342,6 +377,7 @@ def test_workflow_unexplained_is_null(tmp_path):
     assert doc["missing_effect"] is None
     assert doc["gap_after"] == doc["gap_before"]
     assert "none" in doc["explanation"].lower() or "no candidate" in doc["explanation"].lower()
+    assert all(c["status"] != "accepted" for c in doc["candidates"])
 
 
 def test_workflow_sparse_end_strengths_name_rolling_resistance(tmp_path):
