@@ -131,6 +131,16 @@ def max_overlap_ratio() -> float:
     return worst
 
 
+def run_steps(n: int) -> None:
+    """Advance the scene ``n`` steps with ``O.step()`` in the calling thread. ``O.run(n, True)`` hands the loop to
+    YADE's simulation thread and waits for it: measured on the quick box, 50 x ``O.run(20, True)`` took 2.01 s
+    where one ``O.run(1000, True)`` and 1,000 x ``O.step()`` took 1.69-1.74 s (the shear loop's servo chunks lost
+    ~15 % to it)."""
+    step = load_yade().O.step
+    for _ in range(int(n)):
+        step()
+
+
 def total_force(ids) -> np.ndarray:
     """Total force (N) the spheres exert on the bodies ``ids`` (walls, plates, facets)."""
     O = load_yade().O

@@ -70,8 +70,8 @@ import time
 import numpy as np
 
 from . import load_yade, yade_version
-from .common import (Stopwatch, check_finite, check_timestep, inertial_number, shear_rate_for_inertial_number,
-                     total_force)
+from .common import (Stopwatch, check_finite, check_timestep, inertial_number, run_steps,  # noqa: F401
+                     shear_rate_for_inertial_number, total_force)
 from .contact import interaction_loop, make_particle_material, particle_density, radius_of
 from ..errors import RunFailed
 from ..spec import canonical_json
@@ -84,16 +84,6 @@ COMPRESSION_BAND = 0.0
 #: the compression servo's speed is halved at each sign change of the stress error, down to this share of v_max
 SERVO_SCALE_MIN = 1.0 / 64.0
 SEGMENTS = 48  # facets around a ring (flat facets: effective radius D/2 cos(pi/48) = 0.998 D/2)
-
-
-def run_steps(n: int) -> None:
-    """Advance the scene ``n`` steps with ``O.step()`` in the calling thread. ``O.run(n, True)`` hands the loop to
-    YADE's simulation thread and waits for it: measured on the quick box, 50 x ``O.run(20, True)`` took 2.01 s
-    where one ``O.run(1000, True)`` and 1,000 x ``O.step()`` took 1.69-1.74 s (the shear loop's servo chunks lost
-    ~15 % to it)."""
-    step = load_yade().O.step
-    for _ in range(int(n)):
-        step()
 
 
 def box_geometry(params) -> dict:

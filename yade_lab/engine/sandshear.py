@@ -57,7 +57,7 @@ import time
 import numpy as np
 
 from . import load_yade, yade_version
-from .common import Stopwatch, check_finite, inertial_number, shear_rate_for_inertial_number, total_force
+from .common import Stopwatch, check_finite, inertial_number, run_steps, shear_rate_for_inertial_number, total_force
 from ..errors import RunFailed
 from ..spec import canonical_json
 
@@ -330,7 +330,7 @@ def _generate(card, params, seed, log):
         it0 = O.iter
         min_steps = int(1.5 * t_fall / O.dt)
         while True:
-            O.run(200, True)
+            run_steps(200)
             check_finite("generate")
             ub = Y.utils.unbalancedForce()
             if O.iter - it0 >= min_steps and ub < params["generation_unbalanced"]:
@@ -407,7 +407,7 @@ def _servo_until_settled(box, target_force, params, v_max, log):
                                 v_max)
         gains = g or gains
         box.set_top_velocity(v)
-        O.run(chunk, True)
+        run_steps(chunk)
         check_finite("confine")
         f = box.top_force()
         z = box.top_z()
@@ -528,7 +528,7 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
     it_approach = O.iter
     if gap > 0:  # free travel down to the surface (mean top of the highest 2 % of the spheres)
         box.set_top_velocity(-v_max)
-        O.run(max(1, int(gap / v_max / O.dt)), True)
+        run_steps(max(1, int(gap / v_max / O.dt)))
     conv = _servo_until_settled(box, target_force, params, v_max, log)
     conv["approach_steps"] = O.iter - it_approach - conv["steps"]
     h0 = box.top_z()
@@ -596,7 +596,7 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
         vz, _ = box.pid_velocity(target_force, n * O.dt, params["servo_kp"], params["servo_ki"], params["servo_kd"],
                                  v_max)
         box.set_top_velocity(vz)
-        O.run(n, True)
+        run_steps(n)
         check_finite("shear")
         k += 1
     wall = time.perf_counter() - t0
