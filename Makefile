@@ -63,15 +63,16 @@ rockfill-sensitivity:
 	$(LAB) batch scripts/rockfill_sensitivity_rolling.table --out $(RFS_OUT)/rolling $(QUICKFLAG) $(JOBSFLAG)
 	PYTHONPATH=. /usr/bin/python3 scripts/rockfill_sensitivity_report.py $(RFS_OUT)
 
-# headless regression against results/baselines/ (docs/regression.md): [FULL=1] [ONLY='clay-triaxial ...']
+# headless regression against results/baselines/ (docs/regression.md): [FULL=1] [ONLY='clay-triaxial ...'] [JOBS=n]
 .PHONY: regression regression-update
 REGFLAGS = $(if $(filter 1 yes true,$(FULL)),--full,) $(if $(ONLY),--only $(ONLY),) $(if $(SEEDS),--seeds $(SEEDS),)
+REGJOBS = $(if $(JOBS),YADE_LAB_JOBS=$(JOBS),)
 regression:
-	YADE_LAB_MAKE_COMMAND='make regression$(if $(FULL), FULL=$(FULL),)' $(PY) scripts/regression.py $(REGFLAGS)
+	$(REGJOBS) YADE_LAB_MAKE_COMMAND='make regression$(if $(FULL), FULL=$(FULL),)' $(PY) scripts/regression.py $(REGFLAGS)
 
 regression-update:
 	@test -n "$(REASON)" || (echo 'make regression-update: give REASON="why the baselines change"' >&2; exit 2)
-	YADE_LAB_MAKE_COMMAND='make regression-update$(if $(FULL), FULL=$(FULL),) REASON=...' $(PY) scripts/regression.py --update --reason "$(REASON)" $(REGFLAGS)
+	$(REGJOBS) YADE_LAB_MAKE_COMMAND='make regression-update$(if $(FULL), FULL=$(FULL),) REASON=...' $(PY) scripts/regression.py --update --reason "$(REASON)" $(REGFLAGS)
 
 # discrepancy workflow (docs/diagnosis.md): CASE=<case.yaml> OUT=<dir>
 .PHONY: diagnose discrepancy-demo

@@ -130,6 +130,100 @@ def test_every_registered_experiment_is_a_subject():
         assert "series" in d and "curves" in d
 
 
+def test_tier_block_can_replace_what_is_compared():
+    desc = {"full": {"sets": {"a": 1}, "curves": {"x": "s", "y": ["t"], "at": [4.0]}},
+            "series": ["x"], "runs": ["y"], "curves": {"x": "s", "y": ["t"], "at": [1.0]}}
+    full, quick = reg.tier_description(desc, "full"), reg.tier_description(desc, "quick")
+    assert full["curves"]["at"] == [4.0] and full["series"] == ["x"] and quick["curves"]["at"] == [1.0]
+    sand = reg.ExperimentSubject("sand-shear")
+    assert sand.reference("full")["compare"]["curves"]["at"][-1] > sand.reference("quick")["compare"]["curves"]["at"][-1]
+    assert "mohr_coulomb_peak.phi_deg" in sand.reference("full")["compare"]["series"]
+    assert sand.reference("full")["sets"] == {"upscale": 4.0}
+
+
+def test_calibration_and_diagnosis_join_through_their_hook_modules():
+    subs = {s.name: s for s in reg.all_subjects()}
+    assert subs["calibration"].kind == "calibration" and subs["diagnosis"].kind == "diagnosis"
+    for name in ("calibration", "diagnosis"):
+        for tier in reg.TIERS:
+            json.dumps(subs[name].reference(tier))  # stored in the baseline file
+    assert not any(s.kind == "hook" for s in subs.values()), [s.error for s in subs.values() if s.kind == "hook"]
+
+
+def test_calibration_headline_quantities():
+    from yade_lab.calibration import regression as creg
+    result = {"parameters": {"bond_strength": {"calibrated": 2.4e5, "std": 1e4, "refined": 2.3e5}},
+              "objective": {"before": 0.4, "after": 0.02, "after_mean_over_seeds": 0.03},
+              "refine": {"objective_before": 0.1, "objective_after": 0.05, "history": [{}, {}, {}]},
+              "features_after": [{"name": "peak", "condition": "c1", "simulated": 310.0, "x": None},
+                                 {"name": "points", "condition": "c1", "simulated": 1.0, "x": 0.05},
+                                 {"name": "phi_peak", "condition": "", "simulated": 24.5, "x": None}],
+              "evaluations": {"points": 6, "points_simulated": 6, "runs_failed": 0,
+                              "stop_reason": "budget of 6 points spent"}}
+    q = creg.calibration_quantities(result, {"bond_strength": 2.5e5})
+    assert q["bond_strength.calibrated"] == 2.4e5 and q["bond_strength.recovered_ratio"] == pytest.approx(0.96)
+    assert q["bond_strength.refined"] == 2.3e5 and q["refine.steps"] == 2 and q["refine.objective_after"] == 0.05
+    assert q["objective.after"] == 0.02 and q["evaluations.points"] == 6
+    assert q["evaluations.stop_reason"] == "budget"  # numbers stripped: compared exactly
+    assert q["feature.c1.peak"] == 310.0 and q["feature.series.phi_peak"] == 24.5
+    assert not any(k.startswith("feature.c1.points") for k in q)
+    assert creg.stop_kind("objective 0.0041 <= tolerance 0.005") == "tolerance"
+    assert creg.stop_kind("trust radius at its floor 0.04 and 3 batches without improvement") == "trust-radius floor"
+
+
+def test_calibration_full_tier_is_the_shipped_case_at_the_regression_seed(tmp_path):
+    from yade_lab.calibration import regression as creg
+    from yade_lab.calibration.case import load_case
+    case = load_case(creg.write_full_case(str(tmp_path), 3))
+    assert case.seed == 3 and list(case.seeds) == [4, 5]
+    assert case.store == str(tmp_path / "store") and case.refine is not None
+    assert [p.name for p in case.parameters] == ["friction", "bond_strength", "stiffness"]
+
+
+def test_diagnosis_headline_quantities():
+    from yade_lab.diagnosis import regression as dreg
+    doc = {"missing_effect": "bond_cohesion", "gap_before": 0.4, "gap_after": 0.1,
+           "noise": {"noise_gap": 0.2, "within_noise": False}, "gap_before_regions": {"peak": 0.5},
+           "candidates": [{"effect": "bond_cohesion", "score": 0.9, "gap_after": 0.1, "status": "accepted"},
+                          {"effect": "rolling_resistance", "score": 0.2, "gap_after": 0.35, "status": "ranked"}],
+           "added_parameters": {"bond_strength": 1.0e5, "bond_stiffness": 2e9}, "calibrated_existing": {},
+           "simulations": {"runs_simulated": 30, "runs_failed": 0}}
+    q = dreg.diagnosis_quantities(doc, {"bond_strength": 1.25e5})
+    assert q["missing_effect"] == "bond_cohesion" and q["gap_after"] == 0.1 and q["within_noise"] is False
+    assert q["candidate.bond_cohesion.rank"] == 1 and q["candidate.rolling_resistance.rank"] == 2
+    assert q["added.bond_strength.recovered_ratio"] == pytest.approx(0.8) and "added.bond_stiffness" in q
+    assert q["gap_before.peak"] == 0.5 and q["simulations.runs_simulated"] == 30
+    none = dreg.diagnosis_quantities(dict(doc, missing_effect=None, added_parameters={}))
+    assert none["missing_effect"] == "none" and not any(k.startswith("added.") for k in none)
+
+
+def test_diagnosis_cases_of_both_tiers_validate(tmp_path):
+    """The case the diagnosis subject writes (over stand-in curves here) passes the workflow's checks."""
+    from yade_lab.cards import load_card
+    from yade_lab.diagnosis import hidden
+    from yade_lab.diagnosis import regression as dreg
+    from yade_lab.diagnosis.workflow import load_diagnosis_case
+    from yade_lab.measured import write_curve
+    from yade_lab.post.synthetic import drained_triaxial
+    for tier, cfg in dreg.CONFIG.items():
+        d = tmp_path / tier
+        d.mkdir()
+        data = []
+        for cond in cfg["conditions"]:
+            c = drained_triaxial(cond["confining_kpa"], max_strain=cfg["sets"]["axial_strain_max"], n=30)
+            c.metadata.update(ocr=cond["preconsolidation_kpa"] / cond["confining_kpa"], experiment=cfg["experiment"])
+            data.append(write_curve(str(d / f"c{cond['confining_kpa']:g}.csv"), c))
+        card = load_card(os.path.join(ROOT, cfg["card"])).with_values(**cfg["start"])
+        path = hidden.write_case(str(d / "case.yaml"), cfg["experiment"], card, data, quick=True, seed=1,
+                                 sets=cfg["sets"], seeds=[1 + k for k in cfg["noise_seed_offsets"]],
+                                 parameters=cfg["parameters"], diagnosis=cfg["diagnosis"])
+        case, opts, _ = load_diagnosis_case(path)
+        assert case.seed == 1 and len(case.measured) == len(cfg["conditions"])
+        free = [p.name for p in case.parameters]
+        assert free == ([] if tier == "quick" else ["friction"])  # quick: friction known, no existing calibration
+        assert opts["effects"] == ["rolling_resistance", "bond_cohesion"]
+
+
 def test_registered_subject_and_crash_is_a_failure(tmp_path):
     calls = []
 

@@ -57,8 +57,8 @@ FAILING = {DRIFT, MISSING, CRASH, NOBASE, "FAIL"}
 # ----------------------------------------------------------------------------------------------
 # per-experiment descriptions of what to compare
 
-#: ``quick``/``full``: test parameters set on top of the tier's size (quick: the experiment's QUICK),
-#: ``series``: dotted keys of summary['series'], ``runs``: keys of each run's summary (per label),
+#: ``quick``/``full``: test parameters set on top of the tier's size (quick: the experiment's QUICK), and
+#: optionally the tier's own ``series``/``runs``/``curves`` (replacing the shared ones), ``series``: dotted keys of summary['series'], ``runs``: keys of each run's summary (per label),
 #: ``curves``: contract-CSV column ``x`` and columns ``y`` sampled (linear interpolation) at ``at``.
 DESCRIPTIONS = {
     "clay-triaxial": {
@@ -90,6 +90,17 @@ def description(experiment: str) -> dict:
     if desc is None:  # generic: every number of the summaries, every column at 5 points of the x range
         desc = {"series": "auto", "runs": "auto", "curves": {"x": "auto", "y": "auto", "at": "auto"}}
     return desc
+
+
+def tier_description(desc: dict, tier: str) -> dict:
+    """``desc`` with the keys ``series``, ``runs``, ``curves`` of its ``desc[tier]`` block (if given)
+    replacing the shared ones: e.g. the reference tier's longer curves are sampled at other points."""
+    out = dict(desc)
+    over = desc.get(tier) or {}
+    for k in ("series", "runs", "curves"):
+        if k in over:
+            out[k] = over[k]
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -250,10 +261,15 @@ class ExperimentSubject(Subject):
         self.name = experiment
         self.desc = description(experiment)
 
+    def tier_description(self, tier) -> dict:
+        """The description with the tier's own ``series``/``runs``/``curves`` (if its block has them)."""
+        return tier_description(self.desc, tier)
+
     def reference(self, tier):
         sets = dict((self.desc.get(tier) or {}).get("sets") or {})
+        desc = self.tier_description(tier)
         return {"experiment": self.name, "quick": tier == "quick", "sets": sets, "card": "default",
-                "reference_seed": REFERENCE_SEED, "compare": {k: self.desc.get(k) for k in ("series", "runs", "curves")},
+                "reference_seed": REFERENCE_SEED, "compare": {k: desc.get(k) for k in ("series", "runs", "curves")},
                 "threads_per_run": 1}
 
     def measure(self, tier, seed, workdir, log=print, baseline=None):
@@ -278,7 +294,7 @@ class ExperimentSubject(Subject):
             raise SubjectError(f"{len(summary['failed'])} of {len(specs)} run(s) failed: {causes}")
         curves = {r["label"]: read_curve(os.path.join(workdir, r["csv"])) for r in summary["runs"]}
         points = curve_points((baseline or {}).get("quantities", {})) or None
-        return experiment_quantities(summary, curves, self.desc, points=points)
+        return experiment_quantities(summary, curves, self.tier_description(tier), points=points)
 
 
 _REGISTERED: dict = {}

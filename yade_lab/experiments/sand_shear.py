@@ -192,11 +192,19 @@ def series_summary(post: dict) -> dict:
 
 
 
-#: regression (yade_lab.regression): quick tier = one small 160 kPa test (36 mm box, x4 grains, 3 mm of shear)
+#: regression (yade_lab.regression): quick tier = one small 160 kPa test (36 mm box, x4 grains, 3 mm of shear);
+#: reference tier = the paper's 60 mm box with four times upscaled grains (the paper's own x4 row of Table 4,
+#: ~1,040 spheres), the three normal stresses at the default I = 2.5e-3, 8 mm of shear. The unscaled specimen
+#: (66,500 spheres, 12-16 h per test on one thread) and the x2 one (8,315 spheres, 46-63 min per test) are
+#: beyond a regression's budget here (docs/regression.md).
 REGRESSION = {
     "quick": {"sets": {"box_scale": 0.6, "shear_displacement_mm": 3.0, "normal_stress_kpa": 160.0,
                        "inertial_number": 1e-2, "normal_stress_max_error": 0.35}},
-    "full": {"sets": {}},
+    "full": {"sets": {"upscale": 4.0},
+             "series": ["all_checks_ok", "mohr_coulomb_peak.phi_deg", "mohr_coulomb_peak.c_kpa",
+                        "mohr_coulomb_residual.phi_deg", "mohr_coulomb_residual.c_kpa"],
+             "curves": {"x": "shear_displacement_mm", "y": ["shear_stress_kpa", "normal_displacement_mm"],
+                        "at": [0.5, 1.0, 2.0, 4.0, 7.5]}},
     "series": ["all_checks_ok"],
     "runs": ["peak_shear_stress_kpa", "residual_shear_stress_kpa", "void_ratio_at_shear_start",
              "normal_displacement_end_mm", "checks_ok"],
