@@ -224,6 +224,32 @@ def test_diagnosis_cases_of_both_tiers_validate(tmp_path):
         assert opts["effects"] == ["rolling_resistance", "bond_cohesion"]
 
 
+def test_quick_diagnosis_options_name_bonds_on_the_analytic_material(tmp_path):
+    """The quick subject's workflow path (friction known: no existing calibration, signatures at the main
+    seed, no screening) on the analytic stand-in of tests/test_diagnosis.py names the hidden bonds."""
+    from test_diagnosis import AnalyticModel, analytic_curve
+    from yade_lab.cards import load_card
+    from yade_lab.diagnosis import hidden
+    from yade_lab.diagnosis import regression as dreg
+    from yade_lab.diagnosis.workflow import diagnose
+    from yade_lab.measured import write_curve
+    cfg = dreg.QUICK
+    card = load_card(os.path.join(ROOT, cfg["card"]))
+    truth = card.with_values(**cfg["truth"]).to_dict()
+    data = []
+    for cond in cfg["conditions"]:
+        c = analytic_curve(truth, cond["confining_kpa"], seed=11, strain_max=cfg["sets"]["axial_strain_max"])
+        data.append(write_curve(str(tmp_path / f"c{cond['confining_kpa']:g}.csv"), c))
+    path = hidden.write_case(str(tmp_path / "case.yaml"), cfg["experiment"], card.with_values(**cfg["start"]), data,
+                             seed=1, sets=cfg["sets"], seeds=[1 + k for k in cfg["noise_seed_offsets"]],
+                             parameters=cfg["parameters"], diagnosis=cfg["diagnosis"])
+    res = diagnose(path, str(tmp_path / "out"), log=lambda *_: None, model_factory=AnalyticModel)
+    q = dreg.diagnosis_quantities(res["json"], cfg["truth"])
+    assert q["missing_effect"] == "bond_cohesion" and q["candidate.bond_cohesion.rank"] == 1
+    assert q["gap_after"] < q["gap_before"] and 0.3 < q["added.bond_strength.recovered_ratio"] < 3
+    assert not any(k.startswith("existing.") for k in q)  # friction fixed: nothing calibrated before
+
+
 def test_registered_subject_and_crash_is_a_failure(tmp_path):
     calls = []
 
