@@ -22,15 +22,21 @@ from .fileio import atomic_write_json
 from .runner import PYTHON, REPO_ROOT
 
 
-def _bare_command(spec, cache_dir, steps, engine="triaxial") -> list:
+def _engine_command(module, function, spec, cache_dir, *args) -> list:
+    """Command line calling ``yade_lab.engine.<module>.<function>(card, params, seed, cache_dir, *args)`` for
+    ``spec`` in a fresh process (``args`` JSON-encoded); it prints its result as ``BARE<json>``."""
     code = (
         "import json,sys\n"
         "from yade_lab.spec import RunSpec\nfrom yade_lab.cards import validate_card\n"
-        f"from yade_lab.engine.{engine} import bare_shear_throughput\n"
+        f"from yade_lab.engine.{module} import {function} as fn\n"
         "s=RunSpec.from_json(sys.argv[1])\n"
-        "r=bare_shear_throughput(validate_card(s.material), s.params, s.seed, sys.argv[2], int(sys.argv[3]))\n"
+        "r=fn(validate_card(s.material), s.params, s.seed, sys.argv[2], *json.loads(sys.argv[3]))\n"
         "print('BARE'+json.dumps(r))\n")
-    return [PYTHON, "-c", code, spec.to_json(), cache_dir, str(steps)]
+    return [PYTHON, "-c", code, spec.to_json(), cache_dir, json.dumps(list(args))]
+
+
+def _engine_env() -> dict:
+    return dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=REPO_ROOT)
 
 
 def _bare_result(stdout, stderr) -> dict:
@@ -41,20 +47,9 @@ def _bare_result(stdout, stderr) -> dict:
 
 
 def _bare_in_subprocess(spec, cache_dir, steps) -> dict:
-    code = (
-        "import json,sys\n"
-        "from yade_lab.spec import RunSpec\nfrom yade_lab.cards import validate_card\n"
-        "from yade_lab.engine.triaxial import bare_shear_throughput\n"
-        "s=RunSpec.from_json(sys.argv[1])\n"
-        "r=bare_shear_throughput(validate_card(s.material), s.params, s.seed, sys.argv[2], int(sys.argv[3]))\n"
-        "print('BARE'+json.dumps(r))\n")
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=REPO_ROOT)
-    out = subprocess.run([PYTHON, "-c", code, spec.to_json(), cache_dir, str(steps)], capture_output=True,
-                         text=True, env=env, cwd=REPO_ROOT)
-    for line in out.stdout.splitlines():
-        if line.startswith("BARE"):
-            return json.loads(line[4:])
-    raise RuntimeError(f"bare loop failed: {out.stderr[-2000:]}")
+    out = subprocess.run(_engine_command("triaxial", "bare_shear_throughput", spec, cache_dir, int(steps)),
+                         capture_output=True, text=True, env=_engine_env(), cwd=REPO_ROOT)
+    return _bare_result(out.stdout, out.stderr)
 
 
 def bench_clay(out_dir, quick=False) -> dict:
@@ -93,18 +88,6 @@ def bench_clay(out_dir, quick=False) -> dict:
         shutil.rmtree(work, ignore_errors=True)
 
 
-def _interleaved_command(spec, cache_dir, strain, repeats) -> list:
-    code = (
-        "import json,sys\n"
-        "from yade_lab.spec import RunSpec\nfrom yade_lab.cards import validate_card\n"
-        "from yade_lab.engine.directshear import interleaved_throughput\n"
-        "s=RunSpec.from_json(sys.argv[1])\n"
-        "r=interleaved_throughput(validate_card(s.material), s.params, s.seed, sys.argv[2], float(sys.argv[3]),"
-        " int(sys.argv[4]))\n"
-        "print('BARE'+json.dumps(r))\n")
-    return [PYTHON, "-c", code, spec.to_json(), cache_dir, str(strain), str(repeats)]
-
-
 def bench_rockfill(out_dir, quick=False, ratio_strain=0.01, ratio_repeats=2) -> dict:
     """The full rockfill series (3 normal stresses on one deposited specimen, 2 one-thread jobs) from an
     empty cache, then the lab/bare throughput ratio measured in the same run, interleaved: one process, alone
@@ -120,14 +103,13 @@ def bench_rockfill(out_dir, quick=False, ratio_strain=0.01, ratio_repeats=2) -> 
     os.environ["YADE_LAB_CACHE"] = cache
     try:
         specs = build_specs("rockfill-shear", quick=quick)
-        spec = [s for s in specs if float(s.params["normal_stress_kpa"]) == max(
-            float(x.params["normal_stress_kpa"]) for x in specs)][0]
-        env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=REPO_ROOT)
+        spec = max(specs, key=lambda s: float(s.params["normal_stress_kpa"]))
         t0 = time.perf_counter()
         summary = run_series(specs, os.path.join(work, "series"), jobs=2)
         series_wall = time.perf_counter() - t0
-        proc = subprocess.run(_interleaved_command(spec, cache, ratio_strain, ratio_repeats), capture_output=True,
-                              text=True, env=env, cwd=REPO_ROOT)
+        proc = subprocess.run(_engine_command("directshear", "interleaved_throughput", spec, cache, float(ratio_strain),
+                                              int(ratio_repeats)), capture_output=True, text=True, env=_engine_env(),
+                              cwd=REPO_ROOT)
         ratio = _bare_result(proc.stdout, proc.stderr)
         run = [r for r in summary["runs"] if r["run_id"] == spec.run_id]
         res = read_run(os.path.join(work, "series", run[0]["file"])) if run else None
@@ -168,26 +150,13 @@ def bench_rockfill(out_dir, quick=False, ratio_strain=0.01, ratio_repeats=2) -> 
 
 def _tt_bare(spec, cache_dir, steps, schedule=None) -> subprocess.Popen:
     """The bare loop in a fresh process; ``schedule`` ([steps, r1, r2, r3] rows) replays a lab test's deformation."""
-    code = (
-        "import json,sys\n"
-        "from yade_lab.spec import RunSpec\nfrom yade_lab.cards import validate_card\n"
-        "from yade_lab.engine.truetriax import bare_shear_throughput\n"
-        "s=RunSpec.from_json(sys.argv[1])\n"
-        "sched=json.loads(sys.argv[4]) if len(sys.argv) > 4 else None\n"
-        "r=bare_shear_throughput(validate_card(s.material), s.params, s.seed, sys.argv[2], int(sys.argv[3]), sched)\n"
-        "print('BARE'+json.dumps(r))\n")
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=REPO_ROOT)
-    args = [spec.to_json(), cache_dir, str(steps)] + ([json.dumps(schedule)] if schedule is not None else [])
-    return subprocess.Popen([PYTHON, "-c", code, *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env, cwd=REPO_ROOT)
+    return subprocess.Popen(_engine_command("truetriax", "bare_shear_throughput", spec, cache_dir, int(steps), schedule),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_engine_env(), cwd=REPO_ROOT)
 
 
 def _tt_result(proc) -> dict:
     out, err = proc.communicate()
-    for line in out.splitlines():
-        if line.startswith("BARE"):
-            return json.loads(line[4:])
-    raise RuntimeError(f"bare loop failed: {err[-2000:]}")
+    return _bare_result(out, err)
 
 
 TT_BENCH_SETS = {"mean_stress_kpa": 2400.0, "b": 0.5}

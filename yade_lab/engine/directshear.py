@@ -70,7 +70,7 @@ import time
 import numpy as np
 
 from . import load_yade, yade_version
-from .common import (Stopwatch, check_finite, check_timestep, inertial_number, run_steps,  # noqa: F401
+from .common import (Stopwatch, check_finite, check_timestep, inertial_number, run_steps,
                      shear_rate_for_inertial_number, total_force)
 from .contact import interaction_loop, make_particle_material, particle_density, radius_of
 from ..errors import RunFailed
@@ -744,16 +744,14 @@ def interleaved_throughput(card, params, seed, cache_dir, strain: float = 0.01, 
     for i in range(int(repeats)):
         order += ["lab", "bare"] if i % 2 == 0 else ["bare", "lab"]
     segments, steps = [], None
-    for kind in order:
-        if kind == "lab" or steps is None:
-            res = run_direct_shear(card, p, seed, cache_dir)
-            steps = res["info"]["stage_steps"]["shear"]
-            if kind == "lab":
-                segments.append({"kind": "lab", "steps": steps,
-                                 "particle_steps_per_s": res["info"]["shear_particle_steps_per_s"]})
-                continue
-        b = bare_shear_throughput(card, p, seed, cache_dir, steps)
-        segments.append({"kind": "bare", "steps": b["steps"], "particle_steps_per_s": b["particle_steps_per_s"]})
+    for kind in order:  # always lab first: the bare segments run the lab segment's steps
+        if kind == "lab":
+            info = run_direct_shear(card, p, seed, cache_dir)["info"]
+            steps = info["stage_steps"]["shear"]
+            rate = info["shear_particle_steps_per_s"]
+        else:
+            rate = bare_shear_throughput(card, p, seed, cache_dir, steps)["particle_steps_per_s"]
+        segments.append({"kind": kind, "steps": steps, "particle_steps_per_s": rate})
     lab = [s["particle_steps_per_s"] for s in segments if s["kind"] == "lab"]
     bare = [s["particle_steps_per_s"] for s in segments if s["kind"] == "bare"]
     return {"strain": float(strain), "order": order, "segments": segments,

@@ -195,7 +195,7 @@ def series_summary(post: dict) -> dict:
 #: regression (yade_lab.regression): quick tier = one small 160 kPa test (36 mm box, x4 grains, 3 mm of shear);
 #: reference tier = the paper's 60 mm box with four times upscaled grains (the paper's own x4 row of Table 4,
 #: ~1,040 spheres), the three normal stresses at the default I = 2.5e-3, 8 mm of shear. The unscaled specimen
-#: (66,500 spheres, 12-16 h per test on one thread) and the x2 one (8,315 spheres, 46-63 min per test) are
+#: (66,500 spheres, ~6-7 h per test on one thread) and the x2 one (8,315 spheres, ~27-35 min per test) are
 #: beyond a regression's budget here (docs/regression.md).
 REGRESSION = {
     "quick": {"sets": {"box_scale": 0.6, "shear_displacement_mm": 3.0, "normal_stress_kpa": 160.0,
