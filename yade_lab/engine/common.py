@@ -1,7 +1,8 @@
 """Engine helpers shared by the experiments: stepping in chunks, stress from contacts, energy, checks.
 
-The lab never puts Python in YADE's per-step loop: it advances the scene with ``O.run(n, True)``
-in chunks and samples between chunks, so a lab run costs the same per step as a bare YADE loop.
+The lab never puts Python in YADE's per-step loop: it advances the scene in chunks (``run_steps``:
+``O.step()`` in the calling thread, which costs less than ``O.run(n, True)`` on small scenes) and samples
+between chunks, so a lab run costs the same per step as a bare YADE loop.
 """
 from __future__ import annotations
 

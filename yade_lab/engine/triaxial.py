@@ -29,7 +29,7 @@ import numpy as np
 
 from . import load_yade, yade_version
 from .common import (Stopwatch, check_finite, check_timestep, contact_stress_tensor, energy_snapshot, inertial_number,
-                     shear_rate_for_inertial_number)
+                     run_steps, shear_rate_for_inertial_number)
 from .contact import (BondBook, add_dyads, critical_timestep, dyad_geometry, interaction_loop,
                       make_particle_material, make_wall_material, particle_density, radius_of)
 from ..errors import RunFailed
@@ -216,7 +216,7 @@ def servo_to(cell, stress_pa, params, stage, max_rate, log):
     tol = max(params["servo_tolerance"], PERIODIC_SERVO_TOLERANCE) if cell.periodic else params["servo_tolerance"]
     ub_tol = params["unbalanced_tolerance"]
     while True:
-        O.run(CHUNK, True)
+        run_steps(CHUNK)
         if np.any(cell.dims() <= 0):
             raise RunFailed("numerical_instability", f"{stage}: the boundaries passed through the specimen at step "
                                                      f"{O.iter}: reduce timestep_safety or the servo rate")
@@ -406,7 +406,7 @@ def run_triaxial(card, params, seed, cache_dir=None, log=None, checkpoint_dir=No
     while True:
         if skip_record:
             skip_record = False
-            O.run(min(chunk, total_steps - (O.iter - it0)), True)
+            run_steps(min(chunk, total_steps - (O.iter - it0)))
             check_finite("shear", quasi_static=True)
         dims = cell.dims()
         eps = 1.0 - dims / dims0  # engineering strains, compression positive
@@ -454,7 +454,7 @@ def run_triaxial(card, params, seed, cache_dir=None, log=None, checkpoint_dir=No
             t_shear = time.perf_counter()
             ckpt.save(state, f"shear {eps[1]:.3f}")
             cell.ctrl, law = [e for e in O.engines if e.label == "servo"][0], _law()
-        O.run(min(chunk, total_steps - (O.iter - it0)), True)
+        run_steps(min(chunk, total_steps - (O.iter - it0)))
         check_finite("shear", quasi_static=True)
         if log and len(rows) % 25 == 0:
             log(f"  shear: axial strain {eps[1]:.4f}, q {rows[-1]['q'] / 1e3:.1f} kPa, p {p / 1e3:.1f} kPa")
