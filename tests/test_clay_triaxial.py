@@ -168,3 +168,21 @@ def test_post_reads_run_files(undrained, tmp_path):
     res = post_cli.main([undrained.path], str(tmp_path / "post"))
     assert (tmp_path / "post" / "post.json").exists()
     assert res["files"], res
+
+
+def test_interleaved_lab_and_bare_throughput(tmp_path):
+    """The clay bench's ratio: lab and bare segments alternate A B B A on the same cached prepared specimen, each bare
+    segment runs exactly the lab segment's shear steps, and the ratio is mean lab over mean bare throughput."""
+    from yade_lab.cards import validate_card
+    from yade_lab.engine.triaxial import interleaved_throughput
+    spec = build_specs("clay-triaxial", sets={"n_particles": 300, "confining_kpa": 200.0, "records": 40}, seed=7,
+                       series=[{}])[0]
+    r = interleaved_throughput(validate_card(spec.material), spec.params, spec.seed, str(tmp_path / "cache"),
+                               strain=0.01, repeats=2)
+    assert r["order"] == ["lab", "bare", "bare", "lab"]
+    steps = {s["steps"] for s in r["segments"]}
+    assert len(steps) == 1 and steps.pop() > 10  # every segment crossed the same shear steps
+    lab = [s["particle_steps_per_s"] for s in r["segments"] if s["kind"] == "lab"]
+    bare = [s["particle_steps_per_s"] for s in r["segments"] if s["kind"] == "bare"]
+    assert r["lab_over_bare"] == pytest.approx(np.mean(lab) / np.mean(bare))
+    assert 0.2 < r["lab_over_bare"] < 5.0  # both loops really stepped the specimen (a sane throughput ratio)

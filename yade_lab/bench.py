@@ -46,16 +46,9 @@ def _bare_result(stdout, stderr) -> dict:
     raise RuntimeError(f"bare loop failed: {stderr[-2000:]}")
 
 
-def _bare_in_subprocess(spec, cache_dir, steps) -> dict:
-    out = subprocess.run(_engine_command("triaxial", "bare_shear_throughput", spec, cache_dir, int(steps)),
-                         capture_output=True, text=True, env=_engine_env(), cwd=REPO_ROOT)
-    return _bare_result(out.stdout, out.stderr)
-
-
-def bench_clay(out_dir, quick=False) -> dict:
+def bench_clay(out_dir, quick=False, ratio_strain=0.03, ratio_repeats=2) -> dict:
     from .lab import build_specs, run_series
     from .results import read_run
-    from .runner import run_batch
     work = tempfile.mkdtemp(prefix="bench-clay-", dir=out_dir)
     cache = os.path.join(work, "cache")
     os.environ["YADE_LAB_CACHE"] = cache
@@ -64,24 +57,24 @@ def bench_clay(out_dir, quick=False) -> dict:
         t0 = time.perf_counter()
         summary = run_series(specs, os.path.join(work, "series"), jobs=2, log=lambda m: None)
         series_wall = time.perf_counter() - t0
-        # throughput ratio on one test, one thread, nothing else of the lab's running
+        # throughput ratio in one process alone on the machine, lab and bare alternated A B B A over the first
+        # share of the last test's shear, from its cached specimen (triaxial.interleaved_throughput)
         spec = specs[-1]
-        single_dir = os.path.join(work, "single")
-        run_batch([spec], single_dir, jobs=1, cache_dir=cache, log=None)
-        res = read_run([os.path.join(single_dir, f) for f in os.listdir(single_dir) if f.endswith(".h5")][0])
-        steps = int(res.provenance["stage_steps"]["shear"])
-        lab_rate = float(res.provenance["shear_particle_steps_per_s"])
-        bare = _bare_in_subprocess(spec, cache, steps)
+        proc = subprocess.run(_engine_command("triaxial", "interleaved_throughput", spec, cache, float(ratio_strain),
+                                              int(ratio_repeats)), capture_output=True, text=True, env=_engine_env(),
+                              cwd=REPO_ROOT)
+        ratio = _bare_result(proc.stdout, proc.stderr)
+        res = read_run(os.path.join(work, "series", [r for r in summary["runs"] if r["run_id"] == spec.run_id][0]["file"]))
         runs = [{"label": r["label"], "particles": r["particles"], "wall_time_s": r["wall_time_s"],
                  "checks_ok": r["summary"]["checks_ok"]} for r in summary["runs"]]
         return {"benchmark": "clay-triaxial series (3 OCRs, prepare + consolidate + undrained shear to 15 %)",
                 "quick": quick, "particles": res.provenance["particles"], "series_wall_time_s": series_wall,
                 "series_target_s": 300.0, "jobs": 2, "runs": runs, "failed": len(summary["failed"]),
                 "friction_angles": {k: summary["series"].get(k) for k in ("phi_peak_deg", "phi_cs_deg")},
-                "ratio_test": {"label": res.summary["label"], "shear_steps": steps,
-                               "lab_particle_steps_per_s": lab_rate,
-                               "bare_particle_steps_per_s": bare["particle_steps_per_s"],
-                               "lab_over_bare": lab_rate / bare["particle_steps_per_s"], "target": 0.9},
+                "ratio_test": dict(ratio, label=res.summary["label"], target=0.9,
+                                   method="one process after the series, alone: the lab's test and a bare O.run "
+                                          "alternated A B B A over the first axial strain share of the shear, same "
+                                          "cached prepared specimen"),
                 "yade_version": res.provenance["yade_version"], "lab_version": res.provenance["lab_version"],
                 "command": "make bench" + (" QUICK=1" if quick else "")}
     finally:

@@ -617,3 +617,31 @@ def bare_shear_throughput(card, params, seed, cache_dir, steps: int) -> dict:
     O.run(int(steps), True)
     wall = time.perf_counter() - t0
     return {"particles": n, "steps": int(steps), "wall_time_s": wall, "particle_steps_per_s": n * steps / wall}
+
+
+def interleaved_throughput(card, params, seed, cache_dir, strain: float = 0.03, repeats: int = 2) -> dict:
+    """Lab against bare YADE in one process, alternated A B B A (``repeats`` = 2), so that a drift of the
+    machine's speed cancels (as ``directshear.interleaved_throughput``): A = the lab's test (``run_triaxial``:
+    consolidation, bonds, shear with its servo, records and checks) to ``strain`` of axial strain with
+    ``records`` scaled to that share, timed over its shear stage; B = ``bare_shear_throughput`` for as many
+    shear steps. Both start from the same cached prepared specimen. Returns per-segment particle-steps/s and
+    ratio = mean(lab) / mean(bare)."""
+    p = dict(params, axial_strain_max=float(strain),
+             records=max(5, int(round(params["records"] * float(strain) / params["axial_strain_max"]))))
+    order = []
+    for i in range(int(repeats)):
+        order += ["lab", "bare"] if i % 2 == 0 else ["bare", "lab"]
+    segments, steps = [], None
+    for kind in order:  # always lab first: the bare segments run the lab segment's steps
+        if kind == "lab":
+            info = run_triaxial(card, p, seed, cache_dir)["info"]
+            steps = info["stage_steps"]["shear"]
+            rate = info["shear_particle_steps_per_s"]
+        else:
+            rate = bare_shear_throughput(card, p, seed, cache_dir, steps)["particle_steps_per_s"]
+        segments.append({"kind": kind, "steps": steps, "particle_steps_per_s": rate})
+    lab = [s["particle_steps_per_s"] for s in segments if s["kind"] == "lab"]
+    bare = [s["particle_steps_per_s"] for s in segments if s["kind"] == "bare"]
+    return {"strain": float(strain), "order": order, "segments": segments,
+            "lab_particle_steps_per_s": float(np.mean(lab)), "bare_particle_steps_per_s": float(np.mean(bare)),
+            "lab_over_bare": float(np.mean(lab) / np.mean(bare))}

@@ -56,10 +56,10 @@ PARAMS = {
                              maximum=0.5),
     "unbalanced_tolerance": Param(0.01, "-", "unbalanced force ratio for equilibrium after hydrostatic loading",
                                   minimum=1e-6, maximum=1.0),
-    "prepare_unbalanced": Param(0.1, "-", "unbalanced force ratio ending the frictionless compression (a frictionless "
-                                          "packing settles slowly; the hydrostatic loading with friction that follows "
-                                          "ends below unbalanced_tolerance, measured 3e-5-2e-4 at full size; 0.05 "
-                                          "until session 6 cost a third more preparation steps)",
+    "prepare_unbalanced": Param(0.05, "-", "unbalanced force ratio ending the frictionless compression (a frictionless "
+                                           "packing settles slowly; hydrostatic loading with friction follows). "
+                                           "0.1 was measured at full size (session 6): 7,400 instead of 12,000 steps, "
+                                           "but e 0.541 instead of 0.532 and phi 0.7-1.1 deg lower: not adopted",
                                 minimum=1e-6, maximum=1.0),
     "servo_step_budget": Param(400000, "-", "step budget per servo stage", minimum=100, kind="int"),
     "p_tolerance": Param(0.04, "-", "largest relative deviation of p from its target during shear (check)",
