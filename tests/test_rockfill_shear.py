@@ -250,3 +250,19 @@ def test_interleaved_lab_and_bare_throughput(tiny_runs):
     bare = [s["particle_steps_per_s"] for s in r["segments"] if s["kind"] == "bare"]
     assert r["lab_over_bare"] == pytest.approx(np.mean(lab) / np.mean(bare))
     assert 0.2 < r["lab_over_bare"] < 5.0  # both loops really stepped the specimen (a sane throughput ratio)
+
+
+def test_bonded_card_refused_before_simulation():
+    """The direct shear engines form no bonds: a card with a bond strength is an input error naming the key, not a
+    silently cohesionless run (and the diagnosis does not offer bond_cohesion there)."""
+    from yade_lab.cards import load_card
+    from yade_lab.diagnosis.effects import EFFECTS
+    from yade_lab.errors import LabInputError
+    from yade_lab.experiments import rockfill_shear, sand_shear
+    from yade_lab.spec import validate_params
+    card = load_card(CARD).with_values(bond_strength=1e5)
+    for exp in (rockfill_shear, sand_shear):
+        with pytest.raises(LabInputError, match="bond_strength"):
+            exp.validate(card, validate_params(exp.PARAMS, {}))
+    assert not EFFECTS["bond_cohesion"].supports("rockfill-shear")
+    assert EFFECTS["bond_cohesion"].supports("clay-triaxial")

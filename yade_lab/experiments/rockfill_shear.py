@@ -113,14 +113,24 @@ def label(params) -> str:
     return f"shear-{params['normal_stress_kpa']:g}kpa" + (f"-{tag}" if tag else "")
 
 
+def validate(card, params, source="<rockfill-shear>"):
+    """Input rules beyond the schema (before any simulation)."""
+    from ..errors import LabInputError
+    if card["bond_strength"] > 0:
+        raise LabInputError(source, "bond_strength", "the direct shear engine forms no bonds (only the clay triaxial "
+                                                     "engine does): must be 0 for rockfill-shear")
+
+
 def simulate(card, params, seed, cache_dir=None, log=None, checkpoint_dir=None):
     from ..engine.directshear import run_direct_shear
+    validate(card, params)
     return run_direct_shear(card, params, seed, cache_dir=cache_dir, log=log, checkpoint_dir=checkpoint_dir)
 
 
 def prepare(card, params, seed, cache_dir=None, log=None):
     """Deposit (and cache) the specimen every test of a series starts from."""
     from ..engine.directshear import prepare as prep
+    validate(card, params)
     _, info = prep(card, params, seed, cache_dir, log)
     return info
 

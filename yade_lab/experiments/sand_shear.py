@@ -115,8 +115,17 @@ def label(params) -> str:
     return f"shear-{params['normal_stress_kpa']:g}kpa" + (f"-x{up:g}" if up != 1.0 else "") + (f"-{tag}" if tag else "")
 
 
+def validate(card, params, source="<sand-shear>"):
+    """Input rules beyond the schema (before any simulation)."""
+    from ..errors import LabInputError
+    if card["bond_strength"] > 0:
+        raise LabInputError(source, "bond_strength", "the sand direct shear engine forms no bonds (only the clay "
+                                                     "triaxial engine does): must be 0 for sand-shear")
+
+
 def simulate(card, params, seed, cache_dir=None, log=None, out_dir=None):
     from ..engine.sandshear import run_sand_shear
+    validate(card, params)
     base = None
     if params.get("snapshots") and out_dir:
         micro_dir = os.path.join(out_dir, "micro")
@@ -131,6 +140,7 @@ def simulate(card, params, seed, cache_dir=None, log=None, out_dir=None):
 
 def prepare(card, params, seed, cache_dir=None, log=None):
     from ..engine.sandshear import prepare as prep
+    validate(card, params)
     _, _, info = prep(card, params, seed, cache_dir, log)
     return info
 
