@@ -12,8 +12,10 @@ measured:
   - diagnose-rockfill-table4/measured/shear-75kpa.csv
   - diagnose-rockfill-table4/measured/shear-100kpa.csv
 quick: true
-# a small box (0.35 x the paper's 600 mm, ~360 spheres of 25 mm) so the diagnosis fits in 30 minutes
-sets: {box_scale: 0.35, n_particles: 360, records: 30}
+# the experiment's quick box (0.5 x the paper's 600 mm, ~1,040 spheres of 25 mm): 10 min on 2 jobs (session 6).
+# The 0.35 box (360 spheres) could not form the measured strength intercept at any friction or rolling resistance
+# (docs/diagnosis.md, "The Table 4 real case")
+sets: {box_scale: 0.5, n_particles: 1040, records: 30}
 seed: 1
 seeds: [2, 3]
 parameters:
