@@ -142,6 +142,27 @@ def run_steps(n: int) -> None:
         step()
 
 
+def interleaved_ratio(lab_segment, bare_segment, repeats: int = 2) -> dict:
+    """Lab against bare YADE alternated A B B A (``repeats`` = 2) in one process, so that a drift of the machine's
+    speed cancels. ``lab_segment() -> (steps, particle-steps/s)`` runs the lab's stage; ``bare_segment(steps) ->
+    particle-steps/s`` runs a bare loop for the lab segment's steps (the first segment is always the lab's).
+    Returns the per-segment rates and ratio = mean(lab) / mean(bare)."""
+    order = []
+    for i in range(int(repeats)):
+        order += ["lab", "bare"] if i % 2 == 0 else ["bare", "lab"]
+    segments, steps = [], None
+    for kind in order:
+        if kind == "lab":
+            steps, rate = lab_segment()
+        else:
+            rate = bare_segment(steps)
+        segments.append({"kind": kind, "steps": steps, "particle_steps_per_s": rate})
+    lab = [s["particle_steps_per_s"] for s in segments if s["kind"] == "lab"]
+    bare = [s["particle_steps_per_s"] for s in segments if s["kind"] == "bare"]
+    return {"order": order, "segments": segments, "lab_particle_steps_per_s": float(np.mean(lab)),
+            "bare_particle_steps_per_s": float(np.mean(bare)), "lab_over_bare": float(np.mean(lab) / np.mean(bare))}
+
+
 def total_force(ids) -> np.ndarray:
     """Total force (N) the spheres exert on the bodies ``ids`` (walls, plates, facets)."""
     O = load_yade().O

@@ -70,7 +70,7 @@ import time
 import numpy as np
 
 from . import load_yade, yade_version
-from .common import (Stopwatch, check_finite, check_timestep, inertial_number, run_steps,
+from .common import (Stopwatch, check_finite, check_timestep, inertial_number, interleaved_ratio, run_steps,
                      shear_rate_for_inertial_number, total_force)
 from .contact import interaction_loop, make_particle_material, particle_density, radius_of
 from ..errors import RunFailed
@@ -740,23 +740,15 @@ def interleaved_throughput(card, params, seed, cache_dir, strain: float = 0.01, 
     timed part). Returns the per-segment particle-steps/s and ratio = mean(lab) / mean(bare)."""
     p = dict(params, shear_strain_max=float(strain),
              records=max(5, int(round(params["records"] * float(strain) / params["shear_strain_max"]))))
-    order = []
-    for i in range(int(repeats)):
-        order += ["lab", "bare"] if i % 2 == 0 else ["bare", "lab"]
-    segments, steps = [], None
-    for kind in order:  # always lab first: the bare segments run the lab segment's steps
-        if kind == "lab":
-            info = run_direct_shear(card, p, seed, cache_dir)["info"]
-            steps = info["stage_steps"]["shear"]
-            rate = info["shear_particle_steps_per_s"]
-        else:
-            rate = bare_shear_throughput(card, p, seed, cache_dir, steps)["particle_steps_per_s"]
-        segments.append({"kind": kind, "steps": steps, "particle_steps_per_s": rate})
-    lab = [s["particle_steps_per_s"] for s in segments if s["kind"] == "lab"]
-    bare = [s["particle_steps_per_s"] for s in segments if s["kind"] == "bare"]
-    return {"strain": float(strain), "order": order, "segments": segments,
-            "lab_particle_steps_per_s": float(np.mean(lab)), "bare_particle_steps_per_s": float(np.mean(bare)),
-            "lab_over_bare": float(np.mean(lab) / np.mean(bare))}
+
+    def lab():
+        info = run_direct_shear(card, p, seed, cache_dir)["info"]
+        return info["stage_steps"]["shear"], info["shear_particle_steps_per_s"]
+
+    def bare(steps):
+        return bare_shear_throughput(card, p, seed, cache_dir, steps)["particle_steps_per_s"]
+
+    return dict(interleaved_ratio(lab, bare, repeats), strain=float(strain))
 
 
 def _checks(series, params, conv, escaped) -> dict:

@@ -29,7 +29,7 @@ import numpy as np
 
 from . import load_yade, yade_version
 from .common import (Stopwatch, check_finite, check_timestep, contact_stress_tensor, energy_snapshot, inertial_number,
-                     run_steps, shear_rate_for_inertial_number)
+                     interleaved_ratio, run_steps, shear_rate_for_inertial_number)
 from .contact import (BondBook, add_dyads, critical_timestep, dyad_geometry, interaction_loop,
                       make_particle_material, make_wall_material, particle_density, radius_of)
 from ..errors import RunFailed
@@ -628,20 +628,12 @@ def interleaved_throughput(card, params, seed, cache_dir, strain: float = 0.03, 
     ratio = mean(lab) / mean(bare)."""
     p = dict(params, axial_strain_max=float(strain),
              records=max(5, int(round(params["records"] * float(strain) / params["axial_strain_max"]))))
-    order = []
-    for i in range(int(repeats)):
-        order += ["lab", "bare"] if i % 2 == 0 else ["bare", "lab"]
-    segments, steps = [], None
-    for kind in order:  # always lab first: the bare segments run the lab segment's steps
-        if kind == "lab":
-            info = run_triaxial(card, p, seed, cache_dir)["info"]
-            steps = info["stage_steps"]["shear"]
-            rate = info["shear_particle_steps_per_s"]
-        else:
-            rate = bare_shear_throughput(card, p, seed, cache_dir, steps)["particle_steps_per_s"]
-        segments.append({"kind": kind, "steps": steps, "particle_steps_per_s": rate})
-    lab = [s["particle_steps_per_s"] for s in segments if s["kind"] == "lab"]
-    bare = [s["particle_steps_per_s"] for s in segments if s["kind"] == "bare"]
-    return {"strain": float(strain), "order": order, "segments": segments,
-            "lab_particle_steps_per_s": float(np.mean(lab)), "bare_particle_steps_per_s": float(np.mean(bare)),
-            "lab_over_bare": float(np.mean(lab) / np.mean(bare))}
+
+    def lab():
+        info = run_triaxial(card, p, seed, cache_dir)["info"]
+        return info["stage_steps"]["shear"], info["shear_particle_steps_per_s"]
+
+    def bare(steps):
+        return bare_shear_throughput(card, p, seed, cache_dir, steps)["particle_steps_per_s"]
+
+    return dict(interleaved_ratio(lab, bare, repeats), strain=float(strain))
