@@ -1,4 +1,4 @@
-"""Test helpers: listening sockets of a process tree, from /proc (Linux)."""
+"""Test helpers: listening sockets of a process tree, from /proc (Linux); checks shared by several test files."""
 import os
 
 
@@ -57,3 +57,17 @@ def listening_sockets(pid):
                 if inode in listen:
                     found.add((p, inode))
     return found
+
+
+def check_interleaved(r):
+    """The benches' lab/bare ratio: segments alternate A B B A, every bare segment ran the lab segment's steps,
+    and the ratio is mean lab over mean bare throughput, within sane bounds (both loops really stepped)."""
+    import numpy as np
+    import pytest
+    assert r["order"] == ["lab", "bare", "bare", "lab"]
+    steps = {s["steps"] for s in r["segments"]}
+    assert len(steps) == 1 and steps.pop() > 10
+    lab = [s["particle_steps_per_s"] for s in r["segments"] if s["kind"] == "lab"]
+    bare = [s["particle_steps_per_s"] for s in r["segments"] if s["kind"] == "bare"]
+    assert r["lab_over_bare"] == pytest.approx(np.mean(lab) / np.mean(bare))
+    assert 0.2 < r["lab_over_bare"] < 5.0

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from helpers import listening_sockets
+from helpers import check_interleaved, listening_sockets
 from yade_lab.lab import build_specs
 from yade_lab.results import read_run
 
@@ -179,10 +179,4 @@ def test_interleaved_lab_and_bare_throughput(tmp_path):
                        series=[{}])[0]
     r = interleaved_throughput(validate_card(spec.material), spec.params, spec.seed, str(tmp_path / "cache"),
                                strain=0.01, repeats=2)
-    assert r["order"] == ["lab", "bare", "bare", "lab"]
-    steps = {s["steps"] for s in r["segments"]}
-    assert len(steps) == 1 and steps.pop() > 10  # every segment crossed the same shear steps
-    lab = [s["particle_steps_per_s"] for s in r["segments"] if s["kind"] == "lab"]
-    bare = [s["particle_steps_per_s"] for s in r["segments"] if s["kind"] == "bare"]
-    assert r["lab_over_bare"] == pytest.approx(np.mean(lab) / np.mean(bare))
-    assert 0.2 < r["lab_over_bare"] < 5.0  # both loops really stepped the specimen (a sane throughput ratio)
+    check_interleaved(r)

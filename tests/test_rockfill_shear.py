@@ -6,6 +6,7 @@ import os
 import numpy as np
 import pytest
 
+from helpers import check_interleaved
 from yade_lab.post.shear import circle_overlap_area
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -243,13 +244,7 @@ def test_interleaved_lab_and_bare_throughput(tiny_runs):
     from yade_lab.spec import validate_params
     params = validate_params(exp.PARAMS, TINY)
     r = interleaved_throughput(load_card(CARD), params, 7, tiny_runs[0]["_cache"], strain=0.004, repeats=2)
-    assert r["order"] == ["lab", "bare", "bare", "lab"]
-    steps = {s["steps"] for s in r["segments"]}
-    assert len(steps) == 1 and steps.pop() > 10  # every segment crossed the same shear steps
-    lab = [s["particle_steps_per_s"] for s in r["segments"] if s["kind"] == "lab"]
-    bare = [s["particle_steps_per_s"] for s in r["segments"] if s["kind"] == "bare"]
-    assert r["lab_over_bare"] == pytest.approx(np.mean(lab) / np.mean(bare))
-    assert 0.2 < r["lab_over_bare"] < 5.0  # both loops really stepped the specimen (a sane throughput ratio)
+    check_interleaved(r)
 
 
 def test_bonded_card_refused_before_simulation():

@@ -163,6 +163,24 @@ def interleaved_ratio(lab_segment, bare_segment, repeats: int = 2) -> dict:
             "bare_particle_steps_per_s": float(np.mean(bare)), "lab_over_bare": float(np.mean(lab) / np.mean(bare))}
 
 
+def interleaved_stage_throughput(run_test, bare_throughput, strain_key, card, params, seed, cache_dir, strain,
+                                 repeats=2) -> dict:
+    """``interleaved_ratio`` of an experiment: the lab segment is ``run_test(card, p, seed, cache_dir)`` with
+    ``p[strain_key]`` = ``strain`` (and ``records`` scaled to that share of the test), timed over its shear stage;
+    the bare segment is ``bare_throughput(card, p, seed, cache_dir, steps)`` for as many steps."""
+    p = dict(params, **{strain_key: float(strain)})
+    p["records"] = max(5, int(round(params["records"] * float(strain) / params[strain_key])))
+
+    def lab():
+        info = run_test(card, p, seed, cache_dir)["info"]
+        return info["stage_steps"]["shear"], info["shear_particle_steps_per_s"]
+
+    def bare(steps):
+        return bare_throughput(card, p, seed, cache_dir, steps)["particle_steps_per_s"]
+
+    return dict(interleaved_ratio(lab, bare, repeats), strain=float(strain))
+
+
 def total_force(ids) -> np.ndarray:
     """Total force (N) the spheres exert on the bodies ``ids`` (walls, plates, facets)."""
     O = load_yade().O

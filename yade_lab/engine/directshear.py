@@ -70,8 +70,8 @@ import time
 import numpy as np
 
 from . import load_yade, yade_version
-from .common import (Stopwatch, check_finite, check_timestep, inertial_number, interleaved_ratio, run_steps,
-                     shear_rate_for_inertial_number, total_force)
+from .common import (Stopwatch, check_finite, check_timestep, inertial_number, interleaved_stage_throughput,
+                     run_steps, shear_rate_for_inertial_number, total_force)
 from .contact import interaction_loop, make_particle_material, particle_density, radius_of
 from ..errors import RunFailed
 from ..spec import canonical_json
@@ -738,17 +738,8 @@ def interleaved_throughput(card, params, seed, cache_dir, strain: float = 0.01, 
     ``strain`` of the shear with ``records`` scaled to that share, B = ``bare_shear_throughput`` for as many
     steps, both from the same cached compressed specimen (``compressed_specimen``; loading it is outside the
     timed part). Returns the per-segment particle-steps/s and ratio = mean(lab) / mean(bare)."""
-    p = dict(params, shear_strain_max=float(strain),
-             records=max(5, int(round(params["records"] * float(strain) / params["shear_strain_max"]))))
-
-    def lab():
-        info = run_direct_shear(card, p, seed, cache_dir)["info"]
-        return info["stage_steps"]["shear"], info["shear_particle_steps_per_s"]
-
-    def bare(steps):
-        return bare_shear_throughput(card, p, seed, cache_dir, steps)["particle_steps_per_s"]
-
-    return dict(interleaved_ratio(lab, bare, repeats), strain=float(strain))
+    return interleaved_stage_throughput(run_direct_shear, bare_shear_throughput, "shear_strain_max", card, params, seed,
+                                        cache_dir, strain, repeats)
 
 
 def _checks(series, params, conv, escaped) -> dict:

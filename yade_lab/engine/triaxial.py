@@ -29,7 +29,7 @@ import numpy as np
 
 from . import load_yade, yade_version
 from .common import (Stopwatch, check_finite, check_timestep, contact_stress_tensor, energy_snapshot, inertial_number,
-                     interleaved_ratio, run_steps, shear_rate_for_inertial_number)
+                     interleaved_stage_throughput, run_steps, shear_rate_for_inertial_number)
 from .contact import (BondBook, add_dyads, critical_timestep, dyad_geometry, interaction_loop,
                       make_particle_material, make_wall_material, particle_density, radius_of)
 from ..errors import RunFailed
@@ -626,14 +626,5 @@ def interleaved_throughput(card, params, seed, cache_dir, strain: float = 0.03, 
     ``records`` scaled to that share, timed over its shear stage; B = ``bare_shear_throughput`` for as many
     shear steps. Both start from the same cached prepared specimen. Returns per-segment particle-steps/s and
     ratio = mean(lab) / mean(bare)."""
-    p = dict(params, axial_strain_max=float(strain),
-             records=max(5, int(round(params["records"] * float(strain) / params["axial_strain_max"]))))
-
-    def lab():
-        info = run_triaxial(card, p, seed, cache_dir)["info"]
-        return info["stage_steps"]["shear"], info["shear_particle_steps_per_s"]
-
-    def bare(steps):
-        return bare_shear_throughput(card, p, seed, cache_dir, steps)["particle_steps_per_s"]
-
-    return dict(interleaved_ratio(lab, bare, repeats), strain=float(strain))
+    return interleaved_stage_throughput(run_triaxial, bare_shear_throughput, "axial_strain_max", card, params, seed,
+                                        cache_dir, strain, repeats)
