@@ -253,10 +253,10 @@ def test_bonded_card_refused_before_simulation():
     from yade_lab.cards import load_card
     from yade_lab.diagnosis.effects import EFFECTS
     from yade_lab.errors import LabInputError
-    from yade_lab.experiments import rockfill_shear, sand_shear
+    from yade_lab.experiments import rockfill_shear, sand_shear, true_triaxial
     from yade_lab.spec import validate_params
     card = load_card(CARD).with_values(bond_strength=1e5)
-    for exp in (rockfill_shear, sand_shear):
+    for exp in (rockfill_shear, sand_shear, true_triaxial):
         with pytest.raises(LabInputError, match="bond_strength"):
             exp.validate(card, validate_params(exp.PARAMS, {}))
     assert not EFFECTS["bond_cohesion"].supports("rockfill-shear")

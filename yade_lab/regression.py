@@ -261,13 +261,9 @@ class ExperimentSubject(Subject):
         self.name = experiment
         self.desc = description(experiment)
 
-    def tier_description(self, tier) -> dict:
-        """The description with the tier's own ``series``/``runs``/``curves`` (if its block has them)."""
-        return tier_description(self.desc, tier)
-
     def reference(self, tier):
         sets = dict((self.desc.get(tier) or {}).get("sets") or {})
-        desc = self.tier_description(tier)
+        desc = tier_description(self.desc, tier)
         return {"experiment": self.name, "quick": tier == "quick", "sets": sets, "card": "default",
                 "reference_seed": REFERENCE_SEED, "compare": {k: desc.get(k) for k in ("series", "runs", "curves")},
                 "threads_per_run": 1}
@@ -294,7 +290,7 @@ class ExperimentSubject(Subject):
             raise SubjectError(f"{len(summary['failed'])} of {len(specs)} run(s) failed: {causes}")
         curves = {r["label"]: read_curve(os.path.join(workdir, r["csv"])) for r in summary["runs"]}
         points = curve_points((baseline or {}).get("quantities", {})) or None
-        return experiment_quantities(summary, curves, self.tier_description(tier), points=points)
+        return experiment_quantities(summary, curves, tier_description(self.desc, tier), points=points)
 
 
 _REGISTERED: dict = {}

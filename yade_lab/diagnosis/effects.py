@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass, field
 
 from ..cards import SCHEMA
+from ..experiments import BONDED_EXPERIMENTS
 
 #: the linear extrapolation of a signature is trusted at most this many probe steps
 ALPHA_MAX = 4.0
@@ -204,9 +205,9 @@ EFFECTS = {
                            "strength line, a cohesion), most at the peak and at small strains: a stiffer start, "
                            "a higher and earlier peak, brittle post-peak softening as the bonds break, and less "
                            "of it at large strains; in undrained tests a higher p' path.",
-        # only the clay triaxial engine forms bonds (BondBook); in the direct shear engine a bond strength did
-        # nothing (signature exactly 0 in the session-6 Table 4 diagnosis), so it is not offered there
-        experiments=("clay-triaxial",),
+        # only where the engine forms bonds: the other engines refuse bonded cards (signature exactly 0 in the
+        # session-6 Table 4 diagnosis, before they did)
+        experiments=BONDED_EXPERIMENTS,
     ),
     "particle_shape": Effect(
         name="particle_shape",

@@ -117,10 +117,8 @@ def label(params) -> str:
 
 def validate(card, params, source="<sand-shear>"):
     """Input rules beyond the schema (before any simulation)."""
-    from ..errors import LabInputError
-    if card["bond_strength"] > 0:
-        raise LabInputError(source, "bond_strength", "the sand direct shear engine forms no bonds (only the clay "
-                                                     "triaxial engine does): must be 0 for sand-shear")
+    from . import refuse_bonds
+    refuse_bonds(card, "sand-shear", source)
 
 
 def simulate(card, params, seed, cache_dir=None, log=None, out_dir=None):

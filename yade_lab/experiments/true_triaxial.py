@@ -210,10 +210,10 @@ def label(params) -> str:
 def validate(card, params, source="<true-triaxial>"):
     """Input rules beyond the schema (before any simulation)."""
     from ..errors import LabInputError
+    from . import refuse_bonds
     if params["crushing"] and card["particle_shape"] == "clump":
         raise LabInputError(source, "crushing", "crushing works on spheres only: use particle_shape: sphere")
-    if card["bond_strength"] > 0:
-        raise LabInputError(source, "bond_strength", "true-triaxial rockfill is cohesionless: must be 0")
+    refuse_bonds(card, "true-triaxial", source)
     d_min, d_max = psd_bounds(card["diameter"], card["size_ratio"])
     if params["crushing"] and params["crush_min_diameter"] > d_max * 2 ** (-1 / 3):
         raise LabInputError(source, "crush_min_diameter", f"must be <= {d_max * 2 ** (-1 / 3):.4g} m (fragments of "
