@@ -483,6 +483,8 @@ def test_refine_corrects_the_quick_calibration_on_the_larger_size(tmp_path):
     assert 2 <= full[0].n <= 4                                       # a few larger-size runs, not a new search
     from yade_lab.cards import load_card
     assert load_card(tmp_path / "out" / "material-calibrated.yaml")["friction"] == p["refined"]
+    header = (tmp_path / "out" / "material-calibrated.yaml").read_text().split("\n")[2]
+    assert header.endswith(f"refined at the larger size: J {r['objective_before']:.4g} -> {r['objective_after']:.4g}")
     assert load_card(tmp_path / "out" / "material-calibrated-quick.yaml")["friction"] == p["calibrated"]
     assert (tmp_path / "out" / "fit-refine.png").stat().st_size > 0
     for bad, key in (({"steps": -1}, "refine.steps"), ({"step_limit": 2.0}, "refine.step_limit"),

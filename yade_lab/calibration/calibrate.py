@@ -134,9 +134,11 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
     # outputs
     card = case.start_card.with_values(**best_params)
     card_path = os.path.join(out, "material-calibrated.yaml")
-    dump_card(card, card_path, header=f"calibrated by yade-lab calibrate from {case.card_path}\ncase: {case.path}\n"
-                                      f"objective J {ev_before.value:.4g} -> {ev_after.value:.4g} "
-                                      f"(mean over seeds {noise['objective_mean']:.4g})")
+    header = (f"calibrated by yade-lab calibrate from {case.card_path}\ncase: {case.path}\n"
+              f"objective J {ev_before.value:.4g} -> {ev_after.value:.4g} (mean over seeds {noise['objective_mean']:.4g})"
+              + ("" if refined is None else " on the calibration specimens; refined at the larger size: J "
+                 f"{refined['objective_before']:.4g} -> {refined['objective_after']:.4g}"))
+    dump_card(card, card_path, header=header)
     plots = []
     for k, (a, b, _) in enumerate(model.blocks):
         name = case.blocks[k].experiment
