@@ -1,6 +1,7 @@
 """True-triaxial experiment (seed 002): stress-path arithmetic, size distribution, crushing strength, the
 series report (no YADE), and tiny YADE cells: p and b held, axisymmetry at b = 0 and 1, crushing mass and
 volume balance, clumps keeping mass and inertia."""
+import json
 import math
 import os
 
@@ -134,6 +135,28 @@ def test_series_report_recovers_synthetic_lade_duncan_data(tmp_path):
     for png in ("tt_p2400_curves.png", "tt_p2400_phi_b.png", "tt_p2400_pi_plane.png", "tt_lade_k1_p.png",
                 "tt_meridian.png", "tt_p2400_M_lode.png"):
         assert (tmp_path / "post" / png).stat().st_size > 1000
+    # every series number the regression compares (b_PS, Eqs. 7-8, criterion parameters) is found in the report
+    from yade_lab import regression as reg
+    q = reg.experiment_quantities({"series": rep, "all_checks_ok": True, "runs": []}, {},
+                                  reg.tier_description(tt.REGRESSION, "full"))
+    missing = [k for k, v in q.items() if v is None]
+    assert not missing, missing
+    assert q["series.by_mean_stress_kpa.2400.closest_criterion"] == "lade_duncan"
+    assert q["series.by_mean_stress_kpa.2400.criteria.mohr_coulomb.params.phi_deg"] == pytest.approx(44.8, abs=0.5)
+
+
+def test_regression_tiers_sweep_b_at_one_prepared_specimen():
+    from yade_lab import regression as reg
+    from yade_lab.lab import build_specs
+    sub = reg.ExperimentSubject("true-triaxial")
+    for tier, bs in (("quick", [0.0, 0.5, 1.0]), ("full", [0.0, 0.25, 0.5, 0.75, 1.0])):
+        ref = sub.reference(tier)
+        specs = build_specs("true-triaxial", sets=ref["sets"], quick=ref["quick"], seed=1,
+                            series=ref["conditions"])
+        assert [s.params["b"] for s in specs] == bs
+        assert {s.params["mean_stress_kpa"] for s in specs} == {2400.0}
+        assert len({json.dumps({k: s.params[k] for k in tt.PREPARATION_KEYS}, sort_keys=True) for s in specs}) == 1
+        assert (specs[0].params["n_particles"] < 1000) == (tier == "quick")
 
 
 def test_bare_replay_schedule_reproduces_the_lab_strains():

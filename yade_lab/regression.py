@@ -58,7 +58,9 @@ FAILING = {DRIFT, MISSING, CRASH, NOBASE, "FAIL"}
 # per-experiment descriptions of what to compare
 
 #: ``quick``/``full``: test parameters set on top of the tier's size (quick: the experiment's QUICK), and
-#: optionally the tier's own ``series``/``runs``/``curves`` (replacing the shared ones), ``series``: dotted keys of summary['series'], ``runs``: keys of each run's summary (per label),
+#: optionally the tier's own ``series``/``runs``/``curves`` (replacing the shared ones) and ``conditions``
+#: (the list of test-parameter dicts to run instead of the experiment's default series, e.g. a b sweep),
+#: ``series``: dotted keys of summary['series'], ``runs``: keys of each run's summary (per label),
 #: ``curves``: contract-CSV column ``x`` and columns ``y`` sampled (linear interpolation) at ``at``.
 DESCRIPTIONS = {
     "clay-triaxial": {
@@ -262,9 +264,13 @@ class ExperimentSubject(Subject):
         self.desc = description(experiment)
 
     def reference(self, tier):
-        sets = dict((self.desc.get(tier) or {}).get("sets") or {})
+        block = self.desc.get(tier) or {}
+        sets = dict(block.get("sets") or {})
         desc = tier_description(self.desc, tier)
-        return {"experiment": self.name, "quick": tier == "quick", "sets": sets, "card": "default",
+        ref = {"experiment": self.name, "quick": tier == "quick", "sets": sets}
+        if block.get("conditions"):
+            ref["conditions"] = [dict(c) for c in block["conditions"]]
+        return {**ref, "card": "default",
                 "reference_seed": REFERENCE_SEED, "compare": {k: desc.get(k) for k in ("series", "runs", "curves")},
                 "threads_per_run": 1}
 
@@ -278,7 +284,8 @@ class ExperimentSubject(Subject):
         old_cache = os.environ.get("YADE_LAB_CACHE")
         os.environ["YADE_LAB_CACHE"] = os.path.join(workdir, ".cache")
         try:
-            specs = build_specs(self.name, sets=ref["sets"], quick=ref["quick"], seed=seed)
+            specs = build_specs(self.name, sets=ref["sets"], quick=ref["quick"], seed=seed,
+                                series=ref.get("conditions"))
             summary = run_series(specs, workdir, jobs=None, log=log)
         finally:
             if old_cache is None:

@@ -112,12 +112,29 @@ B_VALUES = (0.0, 0.25, 0.5, 0.75, 1.0)
 SERIES = [{"mean_stress_kpa": p, "b": b} for p in MEAN_STRESSES_KPA for b in B_VALUES]
 QUICK_SERIES = [{"mean_stress_kpa": 2400.0, "b": 0.0}, {"mean_stress_kpa": 2400.0, "b": 1.0}]
 
-#: what `make regression` compares (yade_lab/regression.py): quick = QUICK_SERIES (b = 0 and 1 at 2.4 MPa on the
-#: small cell), full = one test at the paper's size (p 2.4 MPa, b 0.5; the 30-test sweep is `make true-triaxial`)
+#: the series-report numbers `make regression` compares at the reference p (the report's
+#: ``by_mean_stress_kpa.<p>`` block): b_PS and Eqs. 7-8, the shape of phi(b), each criterion's parameter
+#: calibrated at b = 0 and its RMSE of phi over b > 0, and the closest criterion (compared exactly)
+_REGRESSION_CRITERION_PARAMS = {"drucker_prager": "M", "mohr_coulomb": "phi_deg", "matsuoka_nakai": "k2",
+                                "lade_duncan": "k1"}
+
+
+def _regression_series_keys(p_kpa):
+    at = f"by_mean_stress_kpa.{p_kpa:g}"
+    keys = [f"{at}.principal_strains.b_ps"] + [f"{at}.principal_strains.eq7_8.{k}" for k in ("A2", "A3", "C")]
+    keys += [f"{at}.b_at_phi_max", f"{at}.phi_extension_minus_compression_deg"]
+    for name, par in _REGRESSION_CRITERION_PARAMS.items():
+        keys += [f"{at}.criteria.{name}.params.{par}", f"{at}.criteria.{name}.rmse_phi_deg_b_gt_0"]
+    return keys + [f"{at}.closest_criterion", "all_checks_ok"]
+
+
+#: what `make regression` compares (yade_lab/regression.py): a b sweep at 2.4 MPa from one prepared specimen,
+#: quick = b 0, 0.5 and 1 on the small cell, full = the paper's five b at the paper's size (8,927 spheres);
+#: the 30-test p x b sweep (Lade's m and eta across p) is `make true-triaxial`
 REGRESSION = {
-    "quick": {"sets": {}},
-    "full": {"sets": {"mean_stress_kpa": 2400.0, "b": 0.5}},
-    "series": ["all_checks_ok"],
+    "quick": {"sets": {}, "conditions": [{"mean_stress_kpa": 2400.0, "b": b} for b in (0.0, 0.5, 1.0)]},
+    "full": {"sets": {}, "conditions": [{"mean_stress_kpa": 2400.0, "b": b} for b in B_VALUES]},
+    "series": _regression_series_keys(2400.0),
     "runs": ["q_max_kpa", "major_strain_at_q_max", "phi_max_deg", "volumetric_strain_end", "void_ratio_start",
              "checks_ok"],
     "curves": {"x": "major_strain", "y": ["q_kpa", "volumetric_strain", "strain_2"], "at": [0.005, 0.01, 0.02, 0.04]},
