@@ -275,6 +275,40 @@ def test_optimizer_with_noise_and_tolerance():
     assert "tolerance" in res.stop_reason and len(calls) < 30
 
 
+def _two_basins():
+    """Residuals (0, 2 (u - g)) or (0.3, 2 (u - l)), whichever is smaller, in the unit square: a global
+    minimum J = 0 at g = (0.2, 0.2) and a local one, J = 0.3 / sqrt(3), at l = (0.8, 0.8), near the start."""
+    space = Space([FreeParameter("a", 0.0, 1.0, "linear", 0.9), FreeParameter("c", 0.0, 1.0, "linear", 0.9)])
+    g, l = np.array([0.2, 0.2]), np.array([0.8, 0.8])
+
+    def residuals(u):
+        a, b = np.concatenate([[0.0], 2 * (u - g)]), np.concatenate([[0.3], 2 * (u - l)])
+        return a if a @ a < b @ b else b
+
+    def evaluate(us):
+        return [(residuals(np.asarray(u, float)), np.ones(3)) for u in us]
+    # the start design holds one point on the far side (J = 0.29 there, worse than the near basin)
+    kw = dict(budget=40, seed=3, initial_points=2, design=[[0.2, 0.45]], tolerance=0.01)
+    return space, evaluate, g, kw
+
+
+def test_optimizer_restarts_from_a_basin_that_does_not_fit():
+    space, ev, g, kw = _two_basins()
+    start = np.array([0.9, 0.9])
+    stuck = optimize(ev, space, start, restarts=0, log=lambda *_: None, **kw)
+    assert stuck.best_point["objective"] > 0.2 and "floor" in stuck.stop_reason and stuck.restarts == 0
+    assert np.linalg.norm(stuck.best_point["u"] - g) > 0.4
+    lines = []
+    res = optimize(ev, space, start, restarts=2, log=lines.append, **kw)
+    assert res.restarts == 1 and any(x.startswith("[calibrate] restart 1/2") for x in lines)
+    assert np.linalg.norm(res.basins[0]["center"] - stuck.best_point["u"]) < 1e-9  # the same first search
+    assert res.best_point["objective"] < 0.01 and np.linalg.norm(res.best_point["u"] - g) < 0.02
+    assert len(res.history) <= kw["budget"] and "tolerance" in res.stop_reason
+    # a basin that fits well enough (J below restart_above) is not left
+    calm = optimize(ev, space, start, restarts=2, restart_above=0.5, log=lambda *_: None, **kw)
+    assert calm.restarts == 0 and [h["u"].tolist() for h in calm.history] == [h["u"].tolist() for h in stuck.history]
+
+
 def test_start_design_default_local_and_given_points():
     from scipy.stats import qmc
     from yade_lab.calibration.optimize import start_design

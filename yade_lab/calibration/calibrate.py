@@ -31,9 +31,11 @@ from .plots import plot_fit, plot_history
 
 
 def calibrate(case, out: str, store: str | None = None, jobs: int | None = None, budget: int | None = None,
-              log=print, model=None, refine_model=None, design=None, design_radius: float | None = None) -> dict:
+              log=print, model=None, refine_model=None, design=None, design_radius: float | None = None,
+              restarts: int | None = None) -> dict:
     """``design`` (list of parameter dicts) and ``design_radius`` shape the optimiser's start design
-    (``optimize.start_design``; default: the start point and a Latin hypercube over the whole box)."""
+    (``optimize.start_design``; default: the start point and a Latin hypercube over the whole box);
+    ``restarts`` overrides the case's (``optimize``, step 5)."""
     t0 = time.perf_counter()
     os.makedirs(out, exist_ok=True)
     store = store or case.store or os.path.join(out, "points")
@@ -70,7 +72,8 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
     start_u = space.to_unit(case.start_values)
     res = optimize(evaluate, space, start_u, budget=budget, batch=case.batch, initial_points=case.initial_points,
                    tolerance=case.tolerance, seed=case.seed, log=log,
-                   design=[space.to_unit(p) for p in design or []], design_radius=design_radius)
+                   design=[space.to_unit(p) for p in design or []], design_radius=design_radius,
+                   restarts=case.restarts if restarts is None else restarts)
     first, best = res.history[0], res.best_point
     sim_before, ev_before = cache[tuple(np.round(first["u"], 12))]
     sim_after, ev_after = cache[tuple(np.round(best["u"], 12))]
@@ -166,7 +169,10 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
         "features_after": [f.to_dict() for f in ev_after.features],
         "evaluations": {"budget": budget, "points": len(res.history), "best_index": res.best,
                         "best_observed_index": res.best_observed,
-                        "stop_reason": res.stop_reason, "noise_points": len(case.seeds), **counts},
+                        "stop_reason": res.stop_reason, "noise_points": len(case.seeds),
+                        "restarts": res.restarts,
+                        "basins": [{"parameters": space.from_unit(b["center"]), "objective": b["objective"],
+                                    "index": b["index"]} for b in res.basins], **counts},
         "material_out": card_path,
         "refine": refined,
         "plots": plots,

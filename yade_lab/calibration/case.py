@@ -19,6 +19,7 @@ A case is a YAML mapping (``../shared/lab-contract.md`` gives the required part)
     tolerance: 0.01                    # stop when the objective falls to this value
     batch: 2                           # points evaluated together (parallel) per iteration
     initial_points: 6                  # size of the Latin-hypercube start design
+    restarts: 2                        # new local searches when one converges above 4 x tolerance
     replicates: 1                      # packings per optimiser point (seed, seed+1000, ...), features averaged
     store: store/                      # where evaluated points live (default: <OUT>/points)
     experiments:                       # further experiments on the same material (multi-experiment)
@@ -43,7 +44,7 @@ from . import defaults
 
 TOP_KEYS = ("experiment", "material", "measured", "quick", "seed", "parameters", "budget", "seeds", "refine",
             "weights", "sets", "experiments", "tolerance", "batch", "initial_points", "store", "name",
-            "sensitivity", "notes", "replicates")
+            "sensitivity", "notes", "replicates", "restarts")
 BLOCK_KEYS = ("experiment", "measured", "quick", "sets", "weight", "name")
 SENSITIVITY_KEYS = ("parameters", "levels", "trajectories", "features", "method")
 
@@ -116,6 +117,7 @@ class Case:
     store: str | None = None
     sensitivity: dict = field(default_factory=dict)
     replicates: int = 1
+    restarts: int = defaults.DEFAULT_RESTARTS
     refine: dict | None = None   # full-size refinement stage (``_refine``), or None
 
     @property
@@ -277,7 +279,8 @@ def validate_case(raw, path="<case>", require_parameters: bool = True) -> Case:
                 weights=weights, tolerance=_float(src, "tolerance", raw.get("tolerance", defaults.DEFAULT_TOLERANCE), 0.0),
                 batch=_int(src, "batch", raw.get("batch", 2), 1),
                 initial_points=None if init is None else _int(src, "initial_points", init, 1),
-                store=store, sensitivity=sens, replicates=replicates)
+                store=store, sensitivity=sens, replicates=replicates,
+                restarts=_int(src, "restarts", raw.get("restarts", defaults.DEFAULT_RESTARTS), 0))
     case.refine = _refine(src, base, raw, case, extra)
     return case
 

@@ -69,6 +69,7 @@ STRAIN_END = {
 DEFAULT_BUDGET = 24            # parameter points the optimiser may evaluate (noise seeds not included)
 DEFAULT_NOISE_SEEDS = 2        # extra packing seeds at the calibrated point: seed+1, seed+2
 DEFAULT_TOLERANCE = 0.0        # stop early when the objective falls to this value
+DEFAULT_RESTARTS = 2           # restarts of a local search converged above 4 x tolerance (optimize.py, step 5)
 
 
 def default_parameters(contact_model: str, experiment: str) -> tuple:

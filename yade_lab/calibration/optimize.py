@@ -25,6 +25,13 @@ response-surface methodology of DEM calibration, built on scipy and numpy:
 4. **Stop** when the budget of points is spent, the best objective is at or below ``tolerance``,
    or Delta sits at its floor ``min_delta`` (0.04: below it DEM noise swamps the differences) for
    three batches without improvement.
+5. **Restart.** A local search that converges (step 4's floor) with its best objective still above
+   ``restart_above`` has found a basin that does not fit the data: while ``restarts`` remain and the
+   budget allows a batch, the trust region restarts at Delta0 from a point outside every converged
+   basin (farther than ``RESTART_EXCLUSION`` = 0.25 of the unit box from its centre): the batch holds
+   the best evaluated point out there (its neighbourhood, if that point is already evaluated) and the
+   minimiser of one quadratic surface fitted to all points (a global view, no kernel). The new local
+   search centres on its own best point; the answer is chosen over all points as below.
 
 The kernel width never falls below ``min_bandwidth`` (0.15 of the unit box), so the surfaces
 always average several points' noise. The result is the evaluated point with the lowest mean
@@ -157,6 +164,8 @@ class Result:
     surrogate: Surrogate | None = None
     deltas: list = field(default_factory=list)
     stop_reason: str = ""
+    basins: list = field(default_factory=list)    # converged local searches: center (u), objective, index
+    restarts: int = 0                              # local searches started again elsewhere (step 5)
 
     @property
     def best_point(self) -> dict:
@@ -187,11 +196,15 @@ def start_design(space: Space, start_u, n0: int, seed: int = 1, design=None, des
 
 def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initial_points: int | None = None,
              tolerance: float = 0.0, seed: int = 1, delta0: float = 0.25, min_delta: float = 0.04,
-             min_bandwidth: float = 0.15, log=print, design=None, design_radius: float | None = None) -> Result:
+             min_bandwidth: float = 0.15, log=print, design=None, design_radius: float | None = None,
+             restarts: int = 0, restart_above: float | None = None) -> Result:
     """Minimise J over the unit box (see the module docstring); ``evaluate(list of u) -> list of
     (residuals array, weights array)``. ``design``, ``design_radius``: see ``start_design`` (default:
-    the start point and a Latin hypercube over the whole box)."""
+    the start point and a Latin hypercube over the whole box). ``restarts``: how many times a converged
+    local search may restart elsewhere while its best objective exceeds ``restart_above`` (default
+    4 x ``tolerance``); step 5 of the module docstring."""
     d = space.dim
+    restart_above = 4.0 * tolerance if restart_above is None else restart_above
     rng = np.random.default_rng(seed)
     res = Result()
     n0 = initial_points or max(2 * d + 1, 4)
@@ -220,18 +233,57 @@ def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initi
         f"{_fmt(space.from_unit(res.history[res.best]['u']))}")
     batch_no = 0
     stalls = 0
+    local_start = 0  # history index where the current local search began (restarts move it)
+    anchor = res.best  # the current local search's best point: the trust region's centre
+    explored = [np.asarray(res.history[0]["u"], float)]  # points of the local searches (not the hypercube)
+    walk_start = len(res.history)
+
+    local_extra = []  # an evaluated point a restart starts from (it joins the new local search)
+
+    def local_best():
+        idx = list(range(local_start, len(res.history))) + local_extra
+        return min(idx, key=lambda i: res.history[i]["objective"])
+
     while True:
-        best = res.history[res.best]
-        if best["objective"] <= tolerance:
-            res.stop_reason = f"objective {best['objective']:.4g} <= tolerance {tolerance:g}"
+        if res.history[res.best]["objective"] <= tolerance:
+            res.stop_reason = f"objective {res.history[res.best]['objective']:.4g} <= tolerance {tolerance:g}"
             break
         if len(res.history) >= budget:
             res.stop_reason = f"budget of {budget} points spent"
             break
-        if delta <= min_delta and stalls >= 3:
-            res.stop_reason = (f"trust radius at its floor {min_delta:g} and {stalls} batches without improvement "
-                               "(converged within the noise)")
-            break
+        best = res.history[anchor]
+        fell_back = any(np.linalg.norm(best["u"] - b["center"]) <= RESTART_EXCLUSION for b in res.basins)
+        if (delta <= min_delta and stalls >= 3) or fell_back:
+            floor = (f"trust radius at its floor {min_delta:g} and {stalls} batches without improvement "
+                     "(converged within the noise)")
+            if fell_back:
+                floor = "the restarted local search fell back into a converged basin"
+            explored += [np.asarray(h["u"], float) for h in res.history[walk_start:]]
+            res.basins.append({"center": np.asarray(best["u"], float), "objective": best["objective"],
+                               "index": anchor})
+            n_new = min(batch, budget - len(res.history))
+            if (len(res.basins) > restarts or res.history[res.best]["objective"] <= restart_above
+                    or n_new < 1):
+                res.stop_reason = floor + (f" after {len(res.basins) - 1} restart(s)" if len(res.basins) > 1 else "")
+                break
+            pts, seed_index = _restart_points(res, space, weights, n_new, rng, explored)
+            if not pts:
+                res.stop_reason = floor + "; no point left outside the converged basins to restart from"
+                break
+            batch_no += 1
+            res.restarts += 1
+            log(f"[calibrate] restart {len(res.basins)}/{restarts}: best J = {best['objective']:.4g} in a converged "
+                f"basin above {restart_above:.4g}; new local search from {len(pts)} point(s) outside it")
+            local_start = walk_start = len(res.history)
+            local_extra = [] if seed_index is None else [seed_index]
+            js = run(pts, batch_no)
+            res.best = int(np.argmin([h["objective"] for h in res.history]))
+            anchor = local_best()
+            log(f"[calibrate] restart batch: J = {', '.join(f'{j:.4g}' for j in js)}; local best J = "
+                f"{res.history[anchor]['objective']:.4g} at {_fmt(space.from_unit(res.history[anchor]['u']))}")
+            delta, stalls = delta0, 0
+            res.deltas.append(delta)
+            continue
         batch_no += 1
         center = best["u"]
         sur = _fit(res, weights, center, delta, min_bandwidth)
@@ -260,7 +312,8 @@ def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initi
         old = best["objective"]
         run(pts, batch_no)
         res.best = int(np.argmin([h["objective"] for h in res.history]))
-        new = res.history[res.best]["objective"]
+        anchor = local_best()
+        new = res.history[anchor]["objective"]
         actual = old ** 2 - new ** 2
         pred = predicted_c - predicted_s
         rho = actual / pred if pred > 1e-15 else (1.0 if actual > 0 else 0.0)
@@ -273,7 +326,7 @@ def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initi
         res.deltas.append(delta)
         log(f"[calibrate] batch {batch_no}: {len(pts)} point(s), J = "
             f"{', '.join(f'{h:.4g}' for h in (x['objective'] for x in res.history[-len(pts):]))}; best J = {new:.4g} "
-            f"at {_fmt(space.from_unit(res.history[res.best]['u']))}; trust radius {delta:.3g}; "
+            f"at {_fmt(space.from_unit(res.history[anchor]['u']))}; trust radius {delta:.3g}; "
             f"{len(res.history)}/{budget} points")
     res.best_observed = res.best
     res.surrogate = _fit(res, weights, res.history[res.best]["u"], delta, min_bandwidth)
@@ -289,6 +342,55 @@ def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initi
     for h, v in zip(res.history, smooth):
         h["smoothed"] = float(v) if np.isfinite(v) else None
     return res
+
+
+#: a restart starts farther than this (Euclidean, unit box) from the centre of every converged basin
+RESTART_EXCLUSION = 0.25
+
+
+def _restart_points(res, space, weights, n_new, rng, explored) -> tuple:
+    """Step 5's restart batch: the best evaluated point outside the converged basins (or, if it cannot be
+    evaluated again, a fresh point near it), the minimiser of a global quadratic surface outside them,
+    then fresh points near the first to fill ``n_new``. Outside: farther than ``RESTART_EXCLUSION`` from
+    each basin's centre and than half of it from every point the local searches evaluated (their walks).
+    Returns (points, history index of the best point outside or None)."""
+    d = space.dim
+    centers = [b["center"] for b in res.basins]
+
+    def outside(u):
+        u = np.asarray(u, float)
+        return (all(np.linalg.norm(u - c) > RESTART_EXCLUSION for c in centers)
+                and all(np.linalg.norm(u - e) > 0.5 * RESTART_EXCLUSION for e in explored))
+
+    pts = []
+    ok = [h for h in res.history if not h.get("failed") and outside(h["u"])]
+    seed = min(ok, key=lambda h: h["objective"]) if ok else None
+    seed_u = seed["u"] if seed is not None else None
+    # the global view: one quadratic (or linear) surface of every point, no kernel, minimised over the box
+    good = [h for h in res.history if not h.get("failed")] or res.history
+    U = np.array([h["u"] for h in good])
+    R = np.array([h["residuals"] for h in good])
+    sur = fit_surrogate(U, R, weights, np.full(d, 0.5), bandwidth=1e3)
+    cand = qmc.LatinHypercube(d=d, seed=int(rng.integers(1 << 31))).random(256)
+    cand = [u for u in cand if outside(u)]
+    if cand:
+        x0 = min(cand, key=sur.f2)
+        try:
+            r = minimize(sur.f2, x0, method="L-BFGS-B", bounds=[(0.0, 1.0)] * d)
+            u_g = np.asarray(r.x, float) if outside(r.x) else np.asarray(x0, float)
+        except (ValueError, np.linalg.LinAlgError):
+            u_g = np.asarray(x0, float)
+        u_g = space.round(u_g)
+        if len(pts) < n_new and _fresh(u_g, res, pts):
+            pts.append(u_g)
+    base = seed_u if seed_u is not None else (pts[0] if pts else None)
+    tries = 0
+    while base is not None and len(pts) < n_new and tries < 50:
+        tries += 1
+        u = space.round(np.clip(np.asarray(base) + rng.uniform(-0.5, 0.5, d) * 0.125, 0.0, 1.0))
+        if outside(u) and _fresh(u, res, pts):
+            pts.append(u)
+    return pts[:n_new], (seed["index"] if seed is not None else None)
 
 
 def _fit(res, weights, center, delta, min_bandwidth=0.1):

@@ -88,12 +88,13 @@ def calibration_quantities(result: dict, known: dict | None = None) -> dict:
 
 def stop_kind(reason) -> str | None:
     """The optimiser's stop reason without its numbers (compared exactly): budget | tolerance |
-    trust-radius floor | no new point | the text itself for anything else."""
+    trust-radius floor | fell back | no restart point | no new point | the text itself for anything else."""
     if reason is None:
         return None
     text = str(reason)
-    for key, kind in (("budget", "budget"), ("tolerance", "tolerance"), ("trust radius", "trust-radius floor"),
-                      ("no new point", "no new point")):
+    for key, kind in (("budget", "budget"), ("tolerance", "tolerance"),
+                      ("no point left outside", "no restart point"), ("fell back", "fell back"),
+                      ("trust radius", "trust-radius floor"), ("no new point", "no new point")):
         if key in text:
             return kind
     return text

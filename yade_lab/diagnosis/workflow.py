@@ -360,8 +360,9 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
     space1 = Space(existing)
     if d:
         t1 = time.perf_counter()
+        # restarts=0: the diagnosis' budgets (6 + 4 d points) leave no room for a second local search
         cal1 = calibrate(case1, os.path.join(out, "1-calibrate-existing"), store=store, jobs=jobs, budget=budget1,
-                         log=log, model=model1)
+                         log=log, model=model1, restarts=0)
         theta1 = {k: v["calibrated"] for k, v in cal1["parameters"].items()}
         stages["calibrate_existing"] = {"parameters": cal1["parameters"], "objective": cal1["objective"],
                                         "points": cal1["evaluations"]["points"], "budget": budget1,
@@ -572,7 +573,8 @@ def _recalibrate_with(effect, cand, case, existing, theta1, measured, opts, stor
     log(f"[diagnose] adding {effect.name}: calibrating {', '.join(p.name for p in params)} together "
         f"(start {', '.join(f'{p.name}={p.start:.4g}' for p in params)}), budget {budget} points")
     cal = calibrate(case_e, os.path.join(out, f"{stage}-{effect.name}"), store=store, jobs=jobs,
-                    budget=budget, log=log, model=model, design=[unstepped], design_radius=DESIGN_RADIUS)
+                    budget=budget, log=log, model=model, design=[unstepped], design_radius=DESIGN_RADIUS,
+                    restarts=0)  # a local recalibration around a trusted estimate
     theta = {k: v["calibrated"] for k, v in cal["parameters"].items()}
     feats, sigma, sims = evaluate_at(model, case_e, theta, seeds)
     g = rg.gap(feats)
