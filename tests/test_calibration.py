@@ -309,6 +309,20 @@ def test_optimizer_restarts_from_a_basin_that_does_not_fit():
     assert calm.restarts == 0 and [h["u"].tolist() for h in calm.history] == [h["u"].tolist() for h in stuck.history]
 
 
+def test_optimizer_answer_from_an_earlier_basin_uses_that_basins_trust_radius():
+    """A restart that finds nothing better leaves the answer in the first basin, chosen with the surfaces of
+    that basin's converged trust radius (not the restarted search's wider one)."""
+    space, ev, g, kw = _two_basins()
+    kw = {**kw, "tolerance": -1.0, "budget": 60, "design": [[0.8, 0.75]]}  # no stop by tolerance
+    first = optimize(ev, space, np.array([0.25, 0.3]), restarts=0, log=lambda *_: None, **kw)
+    # the budget ends with the restart batch, while the restarted search's trust radius is still Delta0
+    kw["budget"] = len(first.history) + 2
+    res = optimize(ev, space, np.array([0.25, 0.3]), restarts=1, restart_above=-1.0, log=lambda *_: None, **kw)
+    assert res.restarts == 1 and res.best in res.basins[0]["members"] and res.deltas[-1] == 0.25
+    assert np.linalg.norm(res.best_point["u"] - g) < 0.03
+    assert res.surrogate.bandwidth == pytest.approx(max(2 * res.basins[0]["delta"], 0.15))
+
+
 def test_start_design_default_local_and_given_points():
     from scipy.stats import qmc
     from yade_lab.calibration.optimize import start_design

@@ -260,7 +260,8 @@ def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initi
                 floor = "the restarted local search fell back into a converged basin"
             explored += [np.asarray(h["u"], float) for h in res.history[walk_start:]]
             res.basins.append({"center": np.asarray(best["u"], float), "objective": best["objective"],
-                               "index": anchor})
+                               "index": anchor, "delta": delta,
+                               "members": sorted(set(range(local_start, len(res.history))) | set(local_extra))})
             n_new = min(batch, budget - len(res.history))
             if (len(res.basins) > restarts or res.history[res.best]["objective"] <= restart_above
                     or n_new < 1):
@@ -329,7 +330,10 @@ def optimize(evaluate, space: Space, start_u, budget: int, batch: int = 2, initi
             f"at {_fmt(space.from_unit(res.history[anchor]['u']))}; trust radius {delta:.3g}; "
             f"{len(res.history)}/{budget} points")
     res.best_observed = res.best
-    res.surrogate = _fit(res, weights, res.history[res.best]["u"], delta, min_bandwidth)
+    # the final surfaces use the trust radius of the local search that found the best point (a converged
+    # basin's floor, not the Delta0 a later restart began with)
+    delta_best = next((b["delta"] for b in res.basins if res.best in b["members"]), delta)
+    res.surrogate = _fit(res, weights, res.history[res.best]["u"], delta_best, min_bandwidth)
     # the answer: the evaluated point with the lowest mean of its observed and smoothed objective (the
     # fitted surfaces), among the points the local fit covers; the lowest observation alone would
     # favour a lucky noise draw, the surfaces alone a point they flatter
