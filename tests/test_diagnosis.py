@@ -179,6 +179,35 @@ def test_noise_threshold_and_within_noise():
     assert not chk["all_within_noise"] and not chk["regions"]["large_strain"]["within_noise"]
 
 
+def _feat(cond, region, name, sim, measured=1.0):
+    return rg.RegionFeature(cond, region, name, measured, sim, 1.0)
+
+
+def test_noise_is_pooled_over_conditions_of_one_feature():
+    # peak scatters by 0.1 at condition a and 0 at b (three seeds agreeing by chance): both get the RMS 0.0707
+    runs = [[_feat("a", "peak", "peak_stress", 1.0 + d), _feat("b", "peak", "peak_stress", 1.0),
+             _feat("a", "large_strain", "end_stress", 1.0 + 2 * d)] for d in (-0.1, 0.0, 0.1)]
+    sigma = rg.noise(runs)
+    assert sigma[0] == pytest.approx(math.sqrt(0.1 ** 2 / 2)) and sigma[1] == pytest.approx(sigma[0])
+    assert sigma[2] == pytest.approx(0.2)   # another feature: its own
+
+
+def test_gap_beyond_noise_counts_only_the_excess():
+    feats = [_feat("a", "peak", "peak_stress", 1.3), _feat("b", "peak", "peak_stress", 0.95),
+             _feat("a", "volumetric", "end_volume", 2.0)]
+    sigma = np.array([0.05, 0.05, 1.0])   # thresholds 2 sigma sqrt(1 + 1/3): 0.1155, 0.1155, 2.31
+    t = rg.thresholds(sigma, 3)
+    e = rg.excess_residuals(feats, sigma, 3)
+    assert e[0] == pytest.approx(0.3 - t[0]) and e[1] == 0.0 and e[2] == 0.0
+    g = rg.excess_gap(feats, sigma, 3)
+    assert g["regions"]["peak"] == pytest.approx(math.sqrt((0.3 - t[0]) ** 2 / 2)) and g["regions"]["volumetric"] == 0
+    assert g["overall"] == pytest.approx(math.sqrt(g["regions"]["peak"] ** 2 / 2))
+    raw = rg.gap(feats)
+    assert raw["overall"] > 3 * g["overall"]   # the raw gap is the noisy volumetric residual's
+    rows = rg.disagreement_table(feats, sigma, 3)
+    assert rows[0]["excess"] == pytest.approx(e[0]) and rows[2]["excess"] == 0.0 and rows[2]["exceeds_noise"] is False
+
+
 def test_feature_weights_balance_regions():
     fs = [rg.RegionFeature("a", "large_strain", "x", 1, 1, 1)] * 3 + [rg.RegionFeature("s", "stress_dependence", "y", 1, 1, 1)]
     w = rg.feature_weights(fs)
@@ -339,6 +368,18 @@ def test_compensating_friction_small_budget_still_finds_the_bonds(tmp_path):
     assert doc["missing_effect"] == "bond_cohesion"
     assert doc["gap_after"] <= 0.3 * doc["gap_before"]
     assert doc["added_parameters"]["bond_strength"] == pytest.approx(1.1e5, rel=0.2)
+
+
+def test_gaps_at_points_put_the_truth_near_zero_beyond_noise(tmp_path):
+    from yade_lab.diagnosis.workflow import gaps_at_points
+    path = _case(tmp_path, {"rolling_resistance": 0.2, "friction": 0.6}, {"friction": 0.6})
+    rows = gaps_at_points(path, [{"name": "before", "params": {"friction": 0.6}, "seeds": [1, 2, 3]},
+                                 {"name": "truth", "params": {"friction": 0.6, "rolling_resistance": 0.2},
+                                  "seeds": [1, 2, 3]}],
+                          store=str(tmp_path / "store"), log=lambda *_: None, model_factory=AnalyticModel)
+    before, truth = rows
+    assert before["gap_beyond_noise"] > 0.05 and truth["gap_beyond_noise"] < 0.3 * before["gap_beyond_noise"]
+    assert truth["gap_beyond_noise"] <= truth["raw_gap"] and before["gap_beyond_noise"] <= before["raw_gap"]
 
 
 def test_workflow_names_hidden_rolling_resistance(tmp_path):

@@ -26,7 +26,9 @@ ROCKFILL = load_card(os.path.join(ROOT, "materials", "rockfill-seed000-table3.ya
 TRIAXIAL_SETS = {"n_particles": 250, "axial_strain_max": 0.06, "records": 30, "timestep_safety": 0.2}
 TRIAXIAL_CONDITIONS = [{"drainage": "drained", "confining_kpa": c, "preconsolidation_kpa": 400.0}
                        for c in (100.0, 200.0, 400.0)]
-SHEAR_SETS = {"box_scale": 0.35, "n_particles": 360, "records": 30}
+#: the rolling proof: the experiment's quick box (0.5, 1,040 spheres), data the mean of DATA_SPECIMENS
+#: specimens (at 360 spheres and one data specimen every region was within the packing noise, session 2)
+ROLLING_SETS = {"box_scale": 0.5, "n_particles": 1040, "records": 30}
 SHEAR_CONDITIONS = [{"normal_stress_kpa": s} for s in (50.0, 75.0, 100.0)]
 DATA_SEED = 11
 #: the recovered bond strength must lie within this factor of the hidden one (the bond stiffness is
@@ -95,8 +97,9 @@ def test_hidden_rolling_resistance_in_direct_shear_series_is_named(tmp_path):
     # friction within bounds reaches these strengths (the paper's rockfill finding)
     truth = ROCKFILL.with_values(friction=1.0, rolling_resistance=0.3)
     start = ROCKFILL.with_values(friction=0.5, rolling_resistance=0.0)
-    case = _case(tmp_path, "rockfill-shear", truth, start, SHEAR_CONDITIONS, SHEAR_SETS,
-                 {"budget_existing": 6, "budget_effect": 8}, parameters={"friction": [0.05, 1.0]})
+    case = _case(tmp_path, "rockfill-shear", truth, start, SHEAR_CONDITIONS, ROLLING_SETS,
+                 {"budget_existing": 6, "budget_effect": 8}, parameters={"friction": [0.05, 1.0]},
+                 specimens=DATA_SPECIMENS)
     doc = _diagnose(tmp_path, case)
     assert doc["missing_effect"] == "rolling_resistance"
     assert doc["gap_after"] <= 0.3 * doc["gap_before"]

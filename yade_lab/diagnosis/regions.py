@@ -53,12 +53,25 @@ One dimensionless measure, per region and overall::
 so every region the data support weighs the same whatever its number of features (three end
 strengths do not outvote one slope), and gap = 0.1 reads "a typical region is off by 10 %".
 ``feature_weights`` gives the per-feature weights w_k with gap^2 = sum w_k r_k^2 (used by the
-ranking, so its scores are fractions of gap^2).
+ranking, so its scores are fractions of gap^2). This is the **raw gap** (``gap``).
+
+The diagnosis' headline measure is the **gap beyond noise** (``excess_gap``): the same RMS over
+regions of the features' *excess* residuals ``e_k = sign(r_k) max(0, |r_k| - t_k)``, with t_k the
+feature's significance threshold below (one ruler: the noise measured at the calibrated model).
+A residual the packing scatter alone can produce counts zero, so the measure reads "how far beyond
+the DEM noise a typical region is off". On small specimens the raw gap is dominated by the noisy
+volumetric regions: the true card of the hidden-rolling proof has a raw gap of 60 % of the
+friction-only model's (docs/diagnosis.md, "The gap beyond noise").
 
 Noise
 -----
-The DEM noise of a feature is the sample standard deviation ``sigma_k`` of its residual over the
-simulations repeated with different packing seeds (``noise``). The simulated value in the
+The DEM noise of a feature is the sample standard deviation of its residual over the simulations
+repeated with different packing seeds (``noise``), *pooled* over the conditions: sigma_k is the RMS of
+the standard deviations of the features with the same region and name (the peak stress at 50, 75 and
+100 kPa share one sigma, the relative scatter of one specimen type). Three seeds give a standard
+deviation with two degrees of freedom, which falls below a quarter of the true one one time in ten
+(the rolling proof's 75 kPa peak: 0.005 against 0.05 at its neighbours); pooled over three conditions
+it has six. The simulated value in the
 disagreement table is the mean over those seeds, and the measured value carries a specimen-to-
 specimen scatter of its own, taken to be as large as the DEM's: so a difference is significant when
 ``|r_k| > Z_NOISE * sigma_k * sqrt(1 + 1/n_seeds)`` (Z_NOISE = 2), with sigma_k at least
@@ -370,16 +383,37 @@ def mean_features(runs: list) -> list:
 
 
 def noise(runs: list) -> np.ndarray:
-    """sigma_k: sample standard deviation of each feature's residual over repeated runs (>= NOISE_FLOOR)."""
+    """sigma_k: sample standard deviation of each feature's residual over repeated runs, pooled (RMS) over
+    the features of the same region and name (module docstring), at least NOISE_FLOOR."""
     if len(runs) < 2:
         return np.full(len(runs[0]), float("nan"))
     R = np.array([residuals(r) for r in runs])
-    return np.maximum(R.std(axis=0, ddof=1), NOISE_FLOOR)
+    sd = R.std(axis=0, ddof=1)
+    keys = [(f.region, f.name) for f in runs[0]]
+    pooled = np.empty_like(sd)
+    for key in dict.fromkeys(keys):
+        sel = np.array([k == key for k in keys])
+        ok = sel & np.isfinite(sd)
+        pooled[sel] = math.sqrt(float(np.mean(sd[ok] ** 2))) if np.any(ok) else float("nan")
+    return np.maximum(pooled, NOISE_FLOOR)
 
 
 def thresholds(sigma, n_seeds: int) -> np.ndarray:
     """Per-feature significance threshold on |r| (module docstring)."""
     return Z_NOISE * np.asarray(sigma, float) * math.sqrt(1.0 + 1.0 / max(1, n_seeds))
+
+
+def excess_residuals(feats: list, sigma, n_seeds: int) -> np.ndarray:
+    """e_k = sign(r_k) max(0, |r_k| - t_k): the part of each residual beyond its noise threshold."""
+    r = residuals(feats)
+    t = thresholds(sigma, n_seeds)
+    t = np.where(np.isfinite(t), t, 0.0)
+    return np.sign(r) * np.maximum(0.0, np.abs(r) - t)
+
+
+def excess_gap(feats: list, sigma, n_seeds: int) -> dict:
+    """The gap beyond noise (module docstring): ``gap_of`` the excess residuals; {'overall', 'regions'}."""
+    return gap_of(excess_residuals(feats, sigma, n_seeds), [f.region for f in feats])
 
 
 def disagreement_table(feats: list, sigma=None, n_seeds: int = 1) -> list:
@@ -390,7 +424,8 @@ def disagreement_table(feats: list, sigma=None, n_seeds: int = 1) -> list:
         row = {"condition": f.condition, "region": f.region, "feature": f.name, "measured": f.measured,
                "simulated": f.simulated, "relative_error": f.relative_error, "unit": f.unit, "note": f.note}
         if s is not None and math.isfinite(s):
-            row.update(noise=float(s), threshold=float(t), exceeds_noise=bool(abs(f.residual) > t))
+            row.update(noise=float(s), threshold=float(t), exceeds_noise=bool(abs(f.residual) > t),
+                       excess=float(math.copysign(max(0.0, abs(f.residual) - t), f.residual)))
         rows.append(row)
     return rows
 

@@ -67,10 +67,11 @@ def _num(v):
 
 def diagnosis_quantities(doc: dict, truth: dict | None = None) -> dict:
     """Headline numbers of a diagnosis.json dict: ``missing_effect`` ('none' if null), ``gap_before``,
-    ``gap_after``, ``noise_gap``, ``within_noise``, ``candidate.<effect>.score/rank/gap_after``,
+    ``gap_after`` (beyond noise), ``raw_gap_before/after``, ``noise_gap``, ``within_noise``, ``candidate.<effect>.score/rank/gap_after``,
     ``added.<key>`` (and ``added.<key>.recovered_ratio`` against the hidden value), ``simulations.*``."""
     q = {"missing_effect": doc.get("missing_effect") or "none",
-         "gap_before": _num(doc.get("gap_before")), "gap_after": _num(doc.get("gap_after"))}
+         "gap_before": _num(doc.get("gap_before")), "gap_after": _num(doc.get("gap_after")),
+         "raw_gap_before": _num(doc.get("raw_gap_before")), "raw_gap_after": _num(doc.get("raw_gap_after"))}
     noise = doc.get("noise") or {}
     q["noise_gap"] = _num(noise.get("noise_gap"))
     q["within_noise"] = noise.get("within_noise")

@@ -22,9 +22,11 @@ from . import regions as rg
 CONTRACT_KEYS = ("disagreement", "missing_effect", "candidates", "gap_before", "gap_after", "added_parameters",
                  "material_out")
 
-GAP_DEFINITION = ("RMS over the response regions of each region's RMS normalised residual (simulated - measured) / "
-                  "reference (docs/diagnosis.md): every region the data support weighs the same; 0.1 reads 'a "
-                  "typical region is off by 10 %'")
+GAP_DEFINITION = ("gap beyond noise: RMS over the response regions of each region's RMS excess residual, "
+                  "sign(r) max(0, |r| - t) with r = (simulated - measured) / reference and t the feature's noise "
+                  "threshold 2 sigma sqrt(1 + 1/n_seeds) at the calibrated model (docs/diagnosis.md); every region "
+                  "the data support weighs the same; 0.1 reads 'a typical region is off by 10 % beyond the DEM "
+                  "noise'. raw_gap_*: the same without subtracting the noise")
 
 
 def _clean(x):
@@ -73,6 +75,10 @@ def build_json(result: dict, material_out: str, plots: list, report_path: str) -
         "gap_definition": GAP_DEFINITION,
         "gap_before_regions": result["gap_before"]["regions"],
         "gap_after_regions": result["gap_after"]["regions"],
+        "raw_gap_before": _r(result["raw_gap_before"]["overall"], 6),
+        "raw_gap_after": _r(result["raw_gap_after"]["overall"], 6),
+        "raw_gap_before_regions": result["raw_gap_before"]["regions"],
+        "raw_gap_after_regions": result["raw_gap_after"]["regions"],
         "noise": {"seeds": result["seeds"], "regions": result["noise_check"]["regions"],
                   "noise_gap": result["noise_check"]["noise_gap"],
                   "within_noise": result["noise_check"]["all_within_noise"],
@@ -153,16 +159,21 @@ def plot_curves(measured, before, after, path, title=""):
     return path
 
 
-def plot_gaps(before: dict, after: dict | None, path, noise: dict | None = None):
+def plot_gaps(before: dict, after: dict | None, path, noise: dict | None = None, raw_before: dict | None = None):
+    """Gaps beyond noise before (grey) and after (red) per region; the raw gap before (outline) and the
+    noise gap (marks) beside them."""
     plt = _plt()
     regs = list(before["regions"])
     x = np.arange(len(regs) + 1)
     b = [before["regions"][k] for k in regs] + [before["overall"]]
     fig, ax = plt.subplots(figsize=(1.3 * len(x) + 2, 3.4))
-    ax.bar(x - 0.2, b, 0.4, color="0.6", label="before (existing parameters calibrated)")
+    if raw_before is not None:
+        rb = [raw_before["regions"].get(k, float("nan")) for k in regs] + [raw_before["overall"]]
+        ax.bar(x - 0.2, rb, 0.4, fill=False, edgecolor="0.3", label="raw gap before")
+    ax.bar(x - 0.2, b, 0.4, color="0.6", label="before, beyond noise (existing parameters calibrated)")
     if after is not None:
         a = [after["regions"].get(k, float("nan")) for k in regs] + [after["overall"]]
-        ax.bar(x + 0.2, a, 0.4, color="C3", label="after (effect added)")
+        ax.bar(x + 0.2, a, 0.4, color="C3", label="after, beyond noise (effect added)")
     if noise is not None:
         ng = [noise["regions"][k]["noise_gap"] for k in regs] + [noise["noise_gap"]]
         ax.plot(x, ng, "k_", ms=22, mew=2, label="noise gap")
@@ -227,7 +238,8 @@ def build_markdown(result: dict, doc: dict, plots: dict) -> str:
              f"{result['explanation']}")
     L.append("")
     L.append(f"Gap (dimensionless, {GAP_DEFINITION}): **{doc['gap_before']:.3g} before -> {doc['gap_after']:.3g} after**"
-             + (f" ({doc['gap_after'] / doc['gap_before']:.0%} of before)." if doc["gap_before"] else "."))
+             + (f" ({doc['gap_after'] / doc['gap_before']:.0%} of before)" if doc["gap_before"] else "")
+             + f"; raw gap {doc['raw_gap_before']:.3g} -> {doc['raw_gap_after']:.3g}.")
     c = result["counts"]
     L.append(f"Cost: {c['runs_simulated']} simulations run ({c['points_simulated']} parameter points x conditions x "
              f"seeds), {c['runs_reused']} reused from the store, {c['runs_failed']} failed; wall time "
@@ -266,12 +278,13 @@ def build_markdown(result: dict, doc: dict, plots: dict) -> str:
              f"counts as real when |relative error| exceeds {rg.Z_NOISE:g} x the seed-to-seed noise x "
              f"sqrt(1 + 1/{len(result['seeds'])}) (the measurement scatters too).")
     L.append("")
-    L.append("| region | gap | noise gap | beyond noise |")
-    L.append("| --- | --- | --- | --- |")
+    L.append("| region | raw gap | noise gap | beyond noise | gap beyond noise |")
+    L.append("| --- | --- | --- | --- | --- |")
     for reg, v in result["noise_check"]["regions"].items():
         L.append(f"| {rg.REGION_TITLES.get(reg, reg)} | {_f(v['gap'])} | {_f(v['noise_gap'])} | "
-                 f"{'**yes**' if not v['within_noise'] else 'no'} |")
-    L.append(f"| **overall** | **{_f(result['gap_before']['overall'])}** | {_f(result['noise_check']['noise_gap'])} | |")
+                 f"{'**yes**' if not v['within_noise'] else 'no'} | {_f(result['gap_before']['regions'].get(reg))} |")
+    L.append(f"| **overall** | {_f(result['raw_gap_before']['overall'])} | {_f(result['noise_check']['noise_gap'])} | | "
+             f"**{_f(result['gap_before']['overall'])}** |")
     L.append("")
     L.append("| condition | region | feature | measured | simulated | relative error | noise | beyond noise |")
     L.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
@@ -288,10 +301,10 @@ def build_markdown(result: dict, doc: dict, plots: dict) -> str:
              "signature removes, the existing parameters free to re-adjust within their bounds (linearised: "
              "`linear score`). Because the existing parameters may have compensated for the missing effect, every "
              "candidate is then also tried in a short recalibration with its parameters freed (`score` = 1 - "
-             "(gap after / gap before)^2 at the main seed). "
+             "(gap after / gap before)^2 beyond noise at the main seed). "
              f"An effect is added only if it scores at least {result['thresholds']['min_score']:.0%} and, fully "
-             f"recalibrated, cuts the gap by at least {result['thresholds']['min_reduction']:.0%} and leaves at most "
-             f"{result['thresholds'].get('max_noise_ratio', 2.0):g} noise gaps.")
+             f"recalibrated, cuts the gap beyond noise by at least {result['thresholds']['min_reduction']:.0%} and "
+             f"leaves a raw gap of at most {result['thresholds'].get('max_noise_ratio', 2.0):g} noise gaps.")
     L.append("")
     if result["candidates"]:
         L.append("| rank | effect | score | linear score | step (probe units) | estimate | gap after | status |")
@@ -347,11 +360,14 @@ def build_markdown(result: dict, doc: dict, plots: dict) -> str:
     else:
         L.append(f"Nothing added; `{doc['material_out']}` is the card with the existing parameters calibrated.")
     L.append("")
-    L.append("| region | gap before | gap after |")
-    L.append("| --- | --- | --- |")
+    L.append("| region | gap beyond noise before | after | raw gap before | after |")
+    L.append("| --- | --- | --- | --- | --- |")
+    rb, ra = result["raw_gap_before"]["regions"], result["raw_gap_after"]["regions"]
     for reg, g in result["gap_before"]["regions"].items():
-        L.append(f"| {rg.REGION_TITLES.get(reg, reg)} | {_f(g)} | {_f(result['gap_after']['regions'].get(reg))} |")
-    L.append(f"| **overall** | **{_f(result['gap_before']['overall'])}** | **{_f(result['gap_after']['overall'])}** |")
+        L.append(f"| {rg.REGION_TITLES.get(reg, reg)} | {_f(g)} | {_f(result['gap_after']['regions'].get(reg))} | "
+                 f"{_f(rb.get(reg))} | {_f(ra.get(reg))} |")
+    L.append(f"| **overall** | **{_f(result['gap_before']['overall'])}** | **{_f(result['gap_after']['overall'])}** | "
+             f"{_f(result['raw_gap_before']['overall'])} | {_f(result['raw_gap_after']['overall'])} |")
     L.append("")
     if plots.get("gaps"):
         L.append(f"![gaps]({os.path.basename(plots['gaps'])})")
@@ -381,7 +397,7 @@ def write_outputs(result: dict) -> dict:
     header = (f"yade-lab diagnose {result['case'].path}\n"
               + (f"effect added: {missing} ({', '.join(f'{k}={v}' for k, v in (final.get('added') or {}).items())})\n"
                  if missing else "no effect added: the existing parameters calibrated\n")
-              + f"gap {result['gap_before']['overall']:.4g} -> {result['gap_after']['overall']:.4g}")
+              + f"gap beyond noise {result['gap_before']['overall']:.4g} -> {result['gap_after']['overall']:.4g}")
     dump_card(card, material_out, header=header)
     plots = {}
     try:
@@ -390,7 +406,8 @@ def write_outputs(result: dict) -> dict:
                                       title=f"{result['case'].experiment}: measured, before and after"
                                             + (f" ({missing})" if missing else ""))
         plots["gaps"] = plot_gaps(result["gap_before"], result["gap_after"] if missing else None,
-                                  os.path.join(out, "gaps.png"), result["noise_check"])
+                                  os.path.join(out, "gaps.png"), result["noise_check"],
+                                  raw_before=result.get("raw_gap_before"))
         sig = plot_signatures(result["feats_before"], rg.residuals(result["feats_before"]), result["candidates"],
                               os.path.join(out, "signatures.png"))
         if sig:

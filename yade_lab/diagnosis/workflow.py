@@ -9,8 +9,11 @@ The workflow sees the case's measured CSV files and its starting card, nothing e
 2. **Disagreement** (``regions.py``): the region features of the calibrated model, simulated at the
    case's packing seed and its noise seeds (``seeds``); the simulated value is the mean over the
    seeds, the noise sigma_k the seed-to-seed standard deviation. Every feature's relative error and
-   whether it exceeds the noise, the gap per region and overall. If every region's gap is within its
-   noise gap, recalibrating the existing parameters explains the data: ``missing_effect`` is null.
+   whether it exceeds the noise, the gap per region and overall: ``gap_before`` is the *gap beyond
+   noise* (``regions.excess_gap``, on the ruler of this model's sigma_k, which every later gap of the
+   diagnosis uses too), the raw gap is reported beside it. If every region's raw gap is within its
+   noise gap, or no feature exceeds its threshold, recalibrating the existing parameters explains the
+   data: ``missing_effect`` is null.
 3. **Rank the candidates** (every registered effect that is off in the card, ``effects.py``). The
    signature of an effect is computed by simulation: the calibrated model with the effect switched
    on at its probe value (existing parameters held), at the same packing seeds (common random
@@ -33,18 +36,19 @@ The workflow sees the case's measured CSV files and its starting card, nothing e
    existing ones, ``budget_screen`` points at the main seed, starting at the linear prediction: the
    effect at its estimate and the existing parameters moved by the fit's step beta; the design's
    second point the calibrated values with the effect at its estimate, the rest a Latin hypercube
-   within ``DESIGN_RADIUS`` of the start): ``score = 1 - (gap_screen / gap_calibrated)^2``, the ranking's final score (the linear one
+   within ``DESIGN_RADIUS`` of the start): ``score = 1 - (gap_screen / gap_calibrated)^2`` in gaps beyond
+   noise at the main seed (thresholds for one seed), the ranking's final score (the linear one
    is kept as ``linear_score``), since the existing parameters may have compensated for the missing
    effect at the calibrated point, where the linear signature then misleads.
 4. **Add the best effect** when its score is at least ``MIN_SCORE`` (0.5): recalibrate its free
    parameters together with the existing ones (``calibration.calibrate`` on a case whose card has the
-   effect on; the same start and design as the screening). It is accepted when the measured gap
-   falls by at least ``MIN_REDUCTION`` (30 %, gap_after <= 0.7 gap_before) to at most
-   ``MAX_NOISE_RATIO`` (2) noise gaps of the final model; otherwise the next
+   effect on; the same start and design as the screening). It is accepted when the gap beyond noise
+   falls by at least ``MIN_REDUCTION`` (30 %, gap_after <= 0.7 gap_before) and the raw gap left is at
+   most ``MAX_NOISE_RATIO`` (2) noise gaps of the final model; otherwise the next
    candidate above ``MIN_SCORE`` is tried (at most ``max_tries``, 2). When none qualifies the result
    is null with the explanation, never the least bad candidate.
 5. **Re-simulate** the final model at the same seeds: ``gap_after`` per region and overall, in the
-   same measure as ``gap_before`` (``regions.gap``).
+   same measure as ``gap_before`` (``regions.excess_gap``; the raw ``regions.gap`` beside it).
 
 Case file: the calibration's case format (``calibration/case.py``), plus an optional
 ``diagnosis:`` mapping (removed before the calibration validates the rest)::
@@ -378,12 +382,14 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
     feats1, sigma, sims1 = evaluate_at(model1, case1, theta1, seeds)
     w = rg.feature_weights(feats1)
     r1 = rg.residuals(feats1)
-    gap_before = rg.gap(feats1)
+    # the headline gap is the gap beyond noise, on one ruler: the noise sigma of this calibrated model
+    gap_before = rg.excess_gap(feats1, sigma, len(seeds))
+    raw_before = rg.gap(feats1)
     noise_check = rg.within_noise(feats1, sigma, len(seeds))
-    log(f"[diagnose] gap after calibrating the existing parameters: {gap_before['overall']:.4g} "
-        f"(noise gap {noise_check['noise_gap']:.3g}); "
+    log(f"[diagnose] gap after calibrating the existing parameters: {gap_before['overall']:.4g} beyond noise "
+        f"(raw {raw_before['overall']:.4g}, noise gap {noise_check['noise_gap']:.3g}); "
         + ", ".join(f"{k} {v['gap']:.3g}{'' if v['within_noise'] else ' *'}" for k, v in noise_check['regions'].items()))
-    explained = noise_check["all_within_noise"]
+    explained = noise_check["all_within_noise"] or gap_before["overall"] <= 0.0
 
     # 3. rank the candidates by their simulated signatures
     candidates = []
@@ -426,16 +432,17 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
         if screen and not explained:
             # the signature is linear around the calibrated point, where the existing parameters may have
             # compensated for the missing effect: score each candidate by a short recalibration too
-            g_main = rg.gap(block_features(case1, sims1[0]))["overall"]
+            g_main = rg.excess_gap(block_features(case1, sims1[0]), sigma, 1)["overall"]
             for cand in candidates:
                 if cand["status"] != "ranked":
                     continue
                 e = fx.get_effect(cand["effect"])
                 res = _recalibrate_with(e, cand, case, existing, theta1, measured, opts, store, jobs, log, counter,
                                         out, [case.seed], factory, budget=_screen_budget(e, existing, opts),
-                                        stage="2-screen")
+                                        stage="2-screen", sigma_ref=sigma)
                 g = res["gap"]["overall"]
                 cand["screen"] = {"gap": round(g, 4), "gap_calibrated_main_seed": round(g_main, 4),
+                                  "raw_gap": round(res["raw_gap"]["overall"], 4),
                                   "points": res["summary"]["points"], "parameters": res["params"]}
                 cand["score"] = round(max(0.0, 1.0 - (g / g_main) ** 2) if g_main > 0 else 0.0, 4)
                 if e.is_off_at(res["params"]):
@@ -456,14 +463,17 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
     tried = []
     if explained:
         explanation = (f"Recalibrating the existing parameters ({', '.join(space1.names) or 'none'}) explains the data "
-                       f"within the DEM noise: every region's gap is within its noise gap (overall gap "
-                       f"{gap_before['overall']:.3g}, noise gap {noise_check['noise_gap']:.3g}). No effect is missing.")
+                       f"within the DEM noise: " + ("every region's gap is within its noise gap" if
+                                                    noise_check["all_within_noise"] else
+                                                    "no feature differs by more than its noise threshold")
+                       + f" (raw gap {raw_before['overall']:.3g}, noise gap {noise_check['noise_gap']:.3g}, gap beyond "
+                       f"noise {gap_before['overall']:.3g}). No effect is missing.")
     else:
         eligible = [c for c in candidates if c["status"] == "ranked" and c["score"] >= min_score]
         for cand in eligible[:max_tries]:
             e = fx.get_effect(cand["effect"])
             res = _recalibrate_with(e, cand, case, existing, theta1, measured, opts, store, jobs, log, counter, out,
-                                    seeds, factory)
+                                    seeds, factory, sigma_ref=sigma)
             tried.append(cand["effect"])
             cand.update(gap_after=round(res["gap"]["overall"], 4), gap_after_kind="recalibrated",
                         recalibrated=res["summary"], status="recalibrated")
@@ -471,7 +481,9 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
             chk = rg.within_noise(res["feats"], res["sigma"], len(seeds))
             cand["noise_gap_after"] = round(chk["noise_gap"], 4)
             cut = res["gap"]["overall"] <= (1.0 - min_reduction) * gap_before["overall"]
-            near_noise = res["gap"]["overall"] <= max_noise_ratio * chk["noise_gap"]
+            # and the model left is near its own noise on the raw measure (not many noise gaps off)
+            near_noise = res["raw_gap"]["overall"] <= max_noise_ratio * chk["noise_gap"]
+            cand["raw_gap_after"] = round(res["raw_gap"]["overall"], 4)
             present = not e.is_off_at(res["params"])
             if cut and near_noise and present:
                 missing = e.name
@@ -482,28 +494,29 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
             cand["note"] = "; ".join(
                 ([] if cut else [f"the gap fell by {1 - res['gap']['overall'] / gap_before['overall']:.0%} only, "
                                  f"under the {min_reduction:.0%} required"])
-                + ([] if near_noise else [f"the gap left ({res['gap']['overall']:.3g}) is "
-                                          f"{res['gap']['overall'] / chk['noise_gap']:.1f} noise gaps, more than "
+                + ([] if near_noise else [f"the raw gap left ({res['raw_gap']['overall']:.3g}) is "
+                                          f"{res['raw_gap']['overall'] / chk['noise_gap']:.1f} noise gaps, more than "
                                           f"{max_noise_ratio:g}: it does not explain the disagreement"])
                 + ([] if present else ["the recalibration switched the effect off"]))
         if missing:
             c = next(c for c in candidates if c["effect"] == missing)
             explanation = (f"The calibrated model without new physics misses the data by more than the DEM noise "
-                           f"(gap {gap_before['overall']:.3g} against a noise gap of {noise_check['noise_gap']:.3g}). "
+                           f"(gap beyond noise {gap_before['overall']:.3g}; raw gap {raw_before['overall']:.3g} against "
+                           f"a noise gap of {noise_check['noise_gap']:.3g}). "
                            f"The simulated signature of {missing} explains {c['score']:.0%} of that residual beyond what the "
-                           f"existing parameters can do; with it added and recalibrated the gap falls to "
-                           f"{final['gap']['overall']:.3g}.")
+                           f"existing parameters can do; with it added and recalibrated the gap beyond noise falls to "
+                           f"{final['gap']['overall']:.3g} (raw {final['raw_gap']['overall']:.3g}).")
         elif not candidates:
             explanation = ("The calibrated model misses the data by more than the DEM noise, but the lab has no further "
                            "effect to add to this card (every registered effect is already on or unavailable).")
         elif not eligible:
             best = candidates[0]
-            explanation = (f"The calibrated model misses the data by more than the DEM noise (gap "
+            explanation = (f"The calibrated model misses the data by more than the DEM noise (gap beyond noise "
                            f"{gap_before['overall']:.3g}), but no candidate's simulated signature explains at least "
                            f"{min_score:.0%} of the residual (best: {best['effect']}, {best['score']:.0%}): none of the "
                            f"lab's effects is the missing physics, so none is named.")
         else:
-            explanation = (f"The calibrated model misses the data by more than the DEM noise (gap "
+            explanation = (f"The calibrated model misses the data by more than the DEM noise (gap beyond noise "
                            f"{gap_before['overall']:.3g}); the candidates {', '.join(tried)} were added and recalibrated "
                            f"but none reduced the gap by at least {min_reduction:.0%} to within {max_noise_ratio:g} "
                            f"noise gaps ("
@@ -511,14 +524,15 @@ def diagnose(case_path, out: str, jobs: int | None = None, log=print, store: str
                            + "): none of the lab's effects explains the disagreement, so none is named.")
     log(f"[diagnose] {'missing effect: ' + missing if missing else 'no missing effect named'}")
     if final.get("effect") is None:
-        gap_after = gap_before
+        gap_after, raw_after = gap_before, raw_before
     else:
-        gap_after = final["gap"]
+        gap_after, raw_after = final["gap"], final["raw_gap"]
 
     result = {
         "case": case, "options": opts, "out": out, "measured": measured, "seeds": seeds,
         "existing": [p.to_dict() for p in existing], "dropped": dropped, "theta1": theta1, "card1": card1,
         "feats_before": feats1, "sigma": sigma, "noise_check": noise_check, "gap_before": gap_before,
+        "raw_gap_before": raw_before, "raw_gap_after": raw_after,
         "sims_before": sims1, "candidates": candidates, "missing_effect": missing, "explanation": explanation,
         "final": final, "gap_after": gap_after, "stages": stages, "jacobian": J.tolist(),
         "thresholds": {"min_score": min_score, "min_reduction": min_reduction, "max_noise_ratio": max_noise_ratio,
@@ -539,9 +553,10 @@ def _screen_budget(effect, existing, opts) -> int:
 
 
 def _recalibrate_with(effect, cand, case, existing, theta1, measured, opts, store, jobs, log, counter, out, seeds,
-                      factory=None, budget=None, stage="3-calibrate-with"):
+                      factory=None, budget=None, stage="3-calibrate-with", sigma_ref=None):
     """Step 4 for one effect: its free parameters and the existing ones calibrated together (also the
-    short screening recalibration of step 3, with ``budget`` and ``stage`` '2-screen')."""
+    short screening recalibration of step 3, with ``budget`` and ``stage`` '2-screen'). Its ``gap`` is the
+    gap beyond noise on the ruler ``sigma_ref`` (the calibrated model's noise) over ``seeds``, ``raw_gap`` the raw."""
     t0 = time.perf_counter()
     on = effect.on_values(case.card, measured, alpha=cand["alpha"])
     for k, v in (opts.get("probe") or {}).items():
@@ -577,17 +592,42 @@ def _recalibrate_with(effect, cand, case, existing, theta1, measured, opts, stor
                     restarts=0)  # a local recalibration around a trusted estimate
     theta = {k: v["calibrated"] for k, v in cal["parameters"].items()}
     feats, sigma, sims = evaluate_at(model, case_e, theta, seeds)
-    g = rg.gap(feats)
+    raw = rg.gap(feats)
+    g = rg.excess_gap(feats, sigma if sigma_ref is None else sigma_ref, len(seeds))
     added = {p.name: (theta[p.name] if p.free else float(card_on[p.name])) for p in effect.parameters}
     added.update({k: v for k, v in effect.switch.items()})
     summary = {"effect": effect.name, "parameters": cal["parameters"], "objective": cal["objective"],
                "points": cal["evaluations"]["points"], "budget": budget, "stop_reason": cal["evaluations"]["stop_reason"],
-               "gap": g, "added_parameters": added, "wall_time_s": round(time.perf_counter() - t0, 1),
+               "gap": g, "raw_gap": raw, "added_parameters": added, "wall_time_s": round(time.perf_counter() - t0, 1),
                "fixed_effect_parameters": {p.name: float(card_on[p.name]) for p in effect.parameters if not p.free}}
-    log(f"[diagnose] with {effect.name}: gap {g['overall']:.4g}; {', '.join(f'{k}={v:.4g}' for k, v in theta.items())}")
+    log(f"[diagnose] with {effect.name}: gap {g['overall']:.4g} beyond noise (raw {raw['overall']:.4g}); "
+        f"{', '.join(f'{k}={v:.4g}' for k, v in theta.items())}")
     return {"params": theta, "card": case_e.start_card.with_values(**theta), "feats": feats, "sims": sims,
-            "sigma": sigma, "effect": effect.name, "case": case_e, "gap": g, "summary": summary, "added": added}
+            "sigma": sigma, "effect": effect.name, "case": case_e, "gap": g, "raw_gap": raw, "summary": summary,
+            "added": added}
 
 
 def copy_result(result):  # pragma: no cover - convenience for interactive use
     return copy.copy(result)
+
+
+def gaps_at_points(case_path, points: list, store: str | None = None, jobs: int | None = None, log=print,
+                   model_factory=None) -> list:
+    """Raw gap and gap beyond noise of several parameter sets against a diagnosis case's data, all on the
+    ruler (noise sigma) of the first. ``points``: dicts {name, params, seeds}. For a hidden-effect case, the
+    true card among them gives the floor any diagnosis can reach on that specimen (docs/diagnosis.md)."""
+    case, _opts, _raw = load_diagnosis_case(case_path)
+    store = store or case.store
+    if not store:
+        raise LabInputError(str(case_path), "store", "gaps_at_points needs a store directory (the case's or given)")
+    model = (model_factory or RecordingModel)(case, store, jobs=jobs, log=log)
+    out, ruler = [], None
+    for pt in points:
+        feats, sigma, _ = evaluate_at(model, case, dict(pt["params"]), list(pt["seeds"]))
+        ruler = sigma if ruler is None else ruler
+        ex = rg.excess_gap(feats, ruler, len(pt["seeds"]))
+        raw = rg.gap(feats)
+        out.append({"name": pt["name"], "params": dict(pt["params"]), "seeds": list(pt["seeds"]),
+                    "raw_gap": raw["overall"], "raw_gap_regions": raw["regions"],
+                    "gap_beyond_noise": ex["overall"], "gap_beyond_noise_regions": ex["regions"]})
+    return out
