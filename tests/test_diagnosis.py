@@ -314,6 +314,7 @@ def test_mean_curve_of_repeated_specimens():
     ({"effects": ["crushing"]}, "diagnosis.effects"),
     ({"probe": {"friction": 0.3}}, "diagnosis.probe"),
     ({"max_noise_ratio": 0}, "diagnosis.max_noise_ratio"),
+    ({"recalibration_replicates": 0}, "diagnosis.recalibration_replicates"),
 ])
 def test_bad_diagnosis_options(tmp_path, opts, key):
     path = _case(tmp_path, {}, {}, diagnosis=opts)
@@ -368,6 +369,23 @@ def test_compensating_friction_small_budget_still_finds_the_bonds(tmp_path):
     assert doc["missing_effect"] == "bond_cohesion"
     assert doc["gap_after"] <= 0.3 * doc["gap_before"]
     assert doc["added_parameters"]["bond_strength"] == pytest.approx(1.1e5, rel=0.2)
+
+
+def test_recalibration_replicates_average_packings_of_each_point(tmp_path):
+    seen = []
+
+    class Spy(AnalyticModel):
+        def simulate_many(self, points, seeds=None):
+            seen.append((self.case.replicates, list(seeds or [])))
+            return super().simulate_many(points, seeds)
+
+    path = _case(tmp_path, {"rolling_resistance": 0.2, "friction": 0.6}, {"friction": 0.6},
+                 diagnosis={"budget_existing": 10, "budget_effect": 16, "recalibration_replicates": 2})
+    res = diagnose(path, str(tmp_path / "out"), log=lambda *_: None, model_factory=Spy)
+    assert res["json"]["missing_effect"] == "rolling_resistance"
+    with_effect = [sd for reps, sd in seen if reps == 2]
+    assert with_effect and all(sd and set(sd) == {1, 1001} for sd in with_effect[:1])   # the design, at 2 packings
+    assert all(reps == 1 for reps, sd in seen[:1])                                        # step 1 at one packing
 
 
 def test_gaps_at_points_put_the_truth_near_zero_beyond_noise(tmp_path):

@@ -63,6 +63,7 @@ Case file: the calibration's case format (``calibration/case.py``), plus an opti
       max_tries: 2
       rank_within_noise: true # still compute the candidates' scores when the data are explained (report only)
       probe: {rolling_resistance: 0.1}               # probe values by card key (default: effects.py)
+      recalibration_replicates: 1                    # packings per point of the recalibrations with an effect
 
 Every simulation goes through ``calibration.model.LabModel`` into one store (``<OUT>/points``), so
 a repeated diagnosis reuses every run, and the counts in the report are the runs actually simulated.
@@ -101,7 +102,8 @@ JACOBIAN_BANDWIDTH = 0.25
 DESIGN_RADIUS = 0.25
 
 OPTION_KEYS = ("budget_existing", "budget_effect", "budget_screen", "effects", "min_score", "min_reduction",
-               "max_noise_ratio", "max_tries", "rank_within_noise", "probe", "screen", "signature_seeds")
+               "max_noise_ratio", "max_tries", "rank_within_noise", "probe", "screen", "signature_seeds",
+               "recalibration_replicates")
 
 
 # --- the case -------------------------------------------------------------------------------------
@@ -132,7 +134,7 @@ def load_diagnosis_case(path):
                                                                "'main' (the packing seed only)")
     if "screen" in opts and not isinstance(opts["screen"], bool):
         raise LabInputError(path, "diagnosis.screen", "must be true or false")
-    for k in ("budget_existing", "budget_effect", "budget_screen", "max_tries"):
+    for k in ("budget_existing", "budget_effect", "budget_screen", "max_tries", "recalibration_replicates"):
         if k in opts and (isinstance(opts[k], bool) or not isinstance(opts[k], int) or opts[k] < 1):
             raise LabInputError(path, f"diagnosis.{k}", f"must be an integer >= 1, got {opts[k]!r}")
     for k in ("min_score", "min_reduction"):
@@ -581,9 +583,12 @@ def _recalibrate_with(effect, cand, case, existing, theta1, measured, opts, stor
     d = len(params)
     budget = int(budget or opts.get("budget_effect") or (6 + 4 * d))
     # the screening and the full recalibration share the start design: same initial_points
+    # recalibration_replicates: each point on that many packings (seed, seed + 1000, ...), the features
+    # averaged, so that the recalibration does not fit the main packing's own scatter
+    reps = int(opts.get("recalibration_replicates") or 1)
     case_e = dataclasses.replace(case, card=card_on, parameters=params, store=store,
                                  seeds=[s for s in seeds if s != case.seed],
-                                 initial_points=case.initial_points or max(2 * d + 1, 4))
+                                 initial_points=case.initial_points or max(2 * d + 1, 4), replicates=reps)
     model = counter.add((factory or RecordingModel)(case_e, store, jobs=jobs, log=log))
     log(f"[diagnose] adding {effect.name}: calibrating {', '.join(p.name for p in params)} together "
         f"(start {', '.join(f'{p.name}={p.start:.4g}' for p in params)}), budget {budget} points")
