@@ -386,6 +386,21 @@ def test_recalibration_replicates_average_packings_of_each_point(tmp_path):
     with_effect = [sd for reps, sd in seen if reps == 2]
     assert with_effect and all(sd and set(sd) == {1, 1001} for sd in with_effect[:1])   # the design, at 2 packings
     assert all(reps == 1 for reps, sd in seen[:1])                                        # step 1 at one packing
+    st = res["stages"]["calibrate_rolling_resistance"]
+    assert "smallest gap beyond noise" in st["chosen_by"]
+    assert st["added_parameters"]["rolling_resistance"] == pytest.approx(0.2, abs=0.05)
+
+
+def test_smallest_gap_point_needs_every_packing():
+    from yade_lab.diagnosis.workflow import _smallest_gap_point
+
+    class Rec:
+        record = [({"a": 1.0}, 1, [None]), ({"a": 1.0}, 1001, [None]), ({"a": 2.0}, 1, [None])]
+
+    class Case:
+        seed, replicates = 1, 2
+    # point a=1 has a failed run at each packing, a=2 lacks packing 1001: nothing to choose from
+    assert _smallest_gap_point(Rec(), Case(), None, {"a": 0.0}) is None
 
 
 def test_gaps_at_points_put_the_truth_near_zero_beyond_noise(tmp_path):

@@ -14,8 +14,9 @@ from yade_lab.diagnosis import hidden
 from yade_lab.diagnosis.workflow import diagnose
 
 # Minutes of YADE each, so opt in with YADE_LAB_DIAGNOSIS_PROOF=1 (make diagnosis-proof). Measured on
-# 2026-12-15 (session 5, one core each): bonds pass (559 s), control passes (538 s); the rolling proof
-# was last measured in session 2 (within noise at 360 spheres: fails).
+# 2026-12-15 (session 5, one core each): bonds pass (559 s), control passes (538 s; session 8 with the gap
+# beyond noise: 369 s); the rolling proof passes on its session-7 data and stored points with
+# recalibration_replicates 3 (session 8; a fresh run costs about 120 runs of 13 s).
 pytestmark = pytest.mark.skipif(not os.environ.get("YADE_LAB_DIAGNOSIS_PROOF"),
                                 reason="hidden-effect proof: set YADE_LAB_DIAGNOSIS_PROOF=1 (minutes of YADE)")
 
@@ -97,9 +98,11 @@ def test_hidden_rolling_resistance_in_direct_shear_series_is_named(tmp_path):
     # friction within bounds reaches these strengths (the paper's rockfill finding)
     truth = ROCKFILL.with_values(friction=1.0, rolling_resistance=0.3)
     start = ROCKFILL.with_values(friction=0.5, rolling_resistance=0.0)
+    # 3 packings per recalibration point, the answer chosen by the gap beyond noise over them (session 8,
+    # measured on this case's stored points: named, gap 0.115 -> 0.0095, mu_r 0.260, friction 1)
     case = _case(tmp_path, "rockfill-shear", truth, start, SHEAR_CONDITIONS, ROLLING_SETS,
-                 {"budget_existing": 6, "budget_effect": 8}, parameters={"friction": [0.05, 1.0]},
-                 specimens=DATA_SPECIMENS)
+                 {"budget_existing": 6, "budget_effect": 8, "recalibration_replicates": 3},
+                 parameters={"friction": [0.05, 1.0]}, specimens=DATA_SPECIMENS)
     doc = _diagnose(tmp_path, case)
     assert doc["missing_effect"] == "rolling_resistance"
     assert doc["gap_after"] <= 0.3 * doc["gap_before"]

@@ -64,6 +64,7 @@ Case file: the calibration's case format (``calibration/case.py``), plus an opti
       rank_within_noise: true # still compute the candidates' scores when the data are explained (report only)
       probe: {rolling_resistance: 0.1}               # probe values by card key (default: effects.py)
       recalibration_replicates: 1                    # packings per point of the recalibrations with an effect
+                                                     # (> 1: the answer is the point with the smallest gap beyond noise)
 
 Every simulation goes through ``calibration.model.LabModel`` into one store (``<OUT>/points``), so
 a repeated diagnosis reuses every run, and the counts in the report are the runs actually simulated.
@@ -596,6 +597,16 @@ def _recalibrate_with(effect, cand, case, existing, theta1, measured, opts, stor
                     budget=budget, log=log, model=model, design=[unstepped], design_radius=DESIGN_RADIUS,
                     restarts=0)  # a local recalibration around a trusted estimate
     theta = {k: v["calibrated"] for k, v in cal["parameters"].items()}
+    chosen_by = "the calibration's answer (its objective)"
+    if reps > 1 and sigma_ref is not None:
+        # on replicated packings the answer is the evaluated point with the smallest gap beyond noise over
+        # them: the calibration objective weighs every feature, most of it packing scatter on small specimens
+        pick = _smallest_gap_point(model, case_e, sigma_ref, theta)
+        if pick is not None:
+            theta = pick[1]
+            chosen_by = f"the smallest gap beyond noise over the {reps} packings of each point ({pick[0]:.4g})"
+            log(f"[diagnose] {effect.name}: answer by the gap beyond noise over {reps} packings: "
+                f"{', '.join(f'{k}={v:.4g}' for k, v in theta.items())} ({pick[0]:.4g})")
     feats, sigma, sims = evaluate_at(model, case_e, theta, seeds)
     raw = rg.gap(feats)
     g = rg.excess_gap(feats, sigma if sigma_ref is None else sigma_ref, len(seeds))
@@ -603,13 +614,33 @@ def _recalibrate_with(effect, cand, case, existing, theta1, measured, opts, stor
     added.update({k: v for k, v in effect.switch.items()})
     summary = {"effect": effect.name, "parameters": cal["parameters"], "objective": cal["objective"],
                "points": cal["evaluations"]["points"], "budget": budget, "stop_reason": cal["evaluations"]["stop_reason"],
-               "gap": g, "raw_gap": raw, "added_parameters": added, "wall_time_s": round(time.perf_counter() - t0, 1),
+               "gap": g, "raw_gap": raw, "added_parameters": added, "chosen_by": chosen_by, "wall_time_s": round(time.perf_counter() - t0, 1),
                "fixed_effect_parameters": {p.name: float(card_on[p.name]) for p in effect.parameters if not p.free}}
     log(f"[diagnose] with {effect.name}: gap {g['overall']:.4g} beyond noise (raw {raw['overall']:.4g}); "
         f"{', '.join(f'{k}={v:.4g}' for k, v in theta.items())}")
     return {"params": theta, "card": case_e.start_card.with_values(**theta), "feats": feats, "sims": sims,
             "sigma": sigma, "effect": effect.name, "case": case_e, "gap": g, "raw_gap": raw, "summary": summary,
             "added": added}
+
+
+def _smallest_gap_point(model, case_e, sigma_ref, theta):
+    """(gap, params) of the point the recalibration evaluated at every replicate packing with the smallest gap
+    beyond noise of its mean features (ruler ``sigma_ref``), or None when no point has all its packings."""
+    from ..calibration.calibrate import replicate_seeds
+    reps = replicate_seeds(case_e)
+    per_point = {}
+    for params, seed, curves in getattr(model, "record", []):
+        if seed in reps and set(params) == set(theta):
+            per_point.setdefault(tuple(sorted(params.items())), {})[seed] = curves
+    best = None
+    for key, runs in per_point.items():
+        if len(runs) < len(reps) or not all(_ok(c) for c in runs.values()):
+            continue
+        g = rg.excess_gap(rg.mean_features([block_features(case_e, runs[s]) for s in reps]), sigma_ref,
+                          len(reps))["overall"]
+        if best is None or g < best[0]:
+            best = (g, {k: float(v) for k, v in key})
+    return best
 
 
 def copy_result(result):  # pragma: no cover - convenience for interactive use
