@@ -15,8 +15,7 @@ from yade_lab.diagnosis.workflow import diagnose
 
 # Minutes of YADE each, so opt in with YADE_LAB_DIAGNOSIS_PROOF=1 (make diagnosis-proof). Measured on
 # 2026-12-15 (session 5, one core each): bonds pass (559 s), control passes (538 s; session 8 with the gap
-# beyond noise: 369 s); the rolling proof passes on its session-7 data and stored points with
-# recalibration_replicates 3 (session 8; a fresh run costs about 120 runs of 13 s).
+# beyond noise: 369 s); the rolling proof passes with recalibration_replicates 3 (session 8, 2 jobs: 712 s).
 pytestmark = pytest.mark.skipif(not os.environ.get("YADE_LAB_DIAGNOSIS_PROOF"),
                                 reason="hidden-effect proof: set YADE_LAB_DIAGNOSIS_PROOF=1 (minutes of YADE)")
 
