@@ -25,3 +25,7 @@ weights: {points: 1.0, mc_phi: 0.0, mc_c: 0.0}
 diagnosis:
   budget_existing: 12
   budget_effect: 12
+  # 3 packings per recalibration point, the answer chosen by the gap beyond noise over them: measured on
+  # session 6's stored points (docs/diagnosis.md, session 8): rolling_resistance named, gap 0.226 -> 0.084,
+  # strengths 44 / 61 / 76 kPa against 61 / 70 / 88. Without it: null.
+  recalibration_replicates: 3
