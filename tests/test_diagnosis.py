@@ -395,11 +395,12 @@ def test_smallest_gap_point_needs_every_packing():
     from yade_lab.diagnosis.workflow import _smallest_gap_point
 
     class Rec:
-        record = [({"a": 1.0}, 1, [None]), ({"a": 1.0}, 1001, [None]), ({"a": 2.0}, 1, [None])]
+        # a=1: both packings, each run failed; a=2: a run at packing 1 only (never read: it would fail on this Case)
+        record = [({"a": 1.0}, 1, [None]), ({"a": 1.0}, 1001, [None]), ({"a": 2.0}, 1, ["curve"])]
 
     class Case:
         seed, replicates = 1, 2
-    # point a=1 has a failed run at each packing, a=2 lacks packing 1001: nothing to choose from
+    # nothing to choose from: a=1 failed, a=2 lacks packing 1001
     assert _smallest_gap_point(Rec(), Case(), None, {"a": 0.0}) is None
 
 

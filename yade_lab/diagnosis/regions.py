@@ -420,12 +420,13 @@ def disagreement_table(feats: list, sigma=None, n_seeds: int = 1) -> list:
     """The contract's ``disagreement`` rows (with the noise, threshold and significance as extras)."""
     rows = []
     thr = thresholds(sigma, n_seeds) if sigma is not None else [None] * len(feats)
-    for f, s, t in zip(feats, sigma if sigma is not None else [None] * len(feats), thr):
+    exc = excess_residuals(feats, sigma, n_seeds) if sigma is not None else [None] * len(feats)
+    for f, s, t, e in zip(feats, sigma if sigma is not None else [None] * len(feats), thr, exc):
         row = {"condition": f.condition, "region": f.region, "feature": f.name, "measured": f.measured,
                "simulated": f.simulated, "relative_error": f.relative_error, "unit": f.unit, "note": f.note}
         if s is not None and math.isfinite(s):
             row.update(noise=float(s), threshold=float(t), exceeds_noise=bool(abs(f.residual) > t),
-                       excess=float(math.copysign(max(0.0, abs(f.residual) - t), f.residual)))
+                       excess=float(e))
         rows.append(row)
     return rows
 
