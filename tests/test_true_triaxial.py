@@ -286,3 +286,71 @@ def test_clumps_keep_mass_and_inertia(cache):
         assert np.array_equal(after[cid][1], inertia)
     assert r["info"]["clumps"]["count"] == 200
     assert r["checks"]["stress_path"]["max_relative_p_error"] < 0.04
+
+
+@pytest.mark.yade
+def test_collider_schedule_misses_no_contact_and_matches_yades_trigger(cache):
+    """The periodic cell's collider on the lab's displacement bound (ColliderSchedule) against YADE's own trigger,
+    from the same prepared specimen: the same stress to round-off, no overlapping pair without an interaction
+    (beyond those formed by the last step's motion, detected at the next step), far fewer collider runs; taking the
+    schedule out gives the collider back its settings; clumps are refused."""
+    from scipy.spatial import cKDTree
+    from yade_lab.cards import load_card
+    from yade_lab.engine import load_yade
+    from yade_lab.engine import truetriax as engine
+    from yade_lab.engine.common import ColliderSchedule, mat3_to_np, shear_rate_for_inertial_number
+    from yade_lab.spec import validate_params
+    Y = load_yade()
+    O = Y.O
+    card = load_card(CARD)
+    params = validate_params(tt.PARAMS, dict(TINY, b=0.5))
+    p0 = params["mean_stress_kpa"] * 1e3
+    steps = 400
+
+    def shear(scheduled):
+        _, prep = engine._prepared(card, params, 2, cache)
+        col = [e for e in O.engines if isinstance(e, Y.InsertionSortCollider)][0]
+        saved = (col.verletDist, col.targetInterv)
+        [e for e in O.engines if isinstance(e, Y.NewtonIntegrator)][0].damping = card["damping"]
+        # four times the test's rate, so that one step moves the grains by more than in the test
+        rate = 4 * shear_rate_for_inertial_number(params["inertial_number"], prep["d_mean_m"], prep["density"], p0)
+        engine.start_shear(params, rate, p0, 0.5, card["stiffness"], 0.5 * prep["d_mean_m"], prep["density"],
+                           collider_schedule=scheduled)
+        assert any(e.label == ColliderSchedule.LABEL for e in O.engines) == scheduled
+        runs0 = col.numAction
+        max_step = 0.0
+        for _ in range(steps):
+            before = np.array([b.state.pos for b in O.bodies])
+            O.step()
+            after = np.array([b.state.pos for b in O.bodies])
+            max_step = max(max_step, float(np.abs(after - before).max()))
+        size = np.array(O.cell.size)
+        pos = after % size
+        radii = np.array([b.shape.radius for b in O.bodies])
+        real = {(min(i.id1, i.id2), max(i.id1, i.id2)) for i in O.interactions if i.isReal}
+        missed = []
+        for a, b in cKDTree(pos, boxsize=size).query_pairs(2 * radii.max()):
+            d = pos[a] - pos[b]
+            d -= size * np.round(d / size)
+            depth = radii[a] + radii[b] - np.linalg.norm(d)
+            if depth > 0 and (min(a, b), max(a, b)) not in real:
+                missed.append(depth)
+        out = {"stress": mat3_to_np(Y.utils.getStress()), "runs": col.numAction - runs0, "missed": missed,
+               "max_step": max_step}
+        ColliderSchedule.remove()
+        assert (col.verletDist, col.targetInterv, col.dead) == (saved[0], saved[1], False)
+        return out
+
+    yade_trigger, lab = shear(False), shear(True)
+    assert lab["runs"] < 0.25 * steps
+    # an overlap not yet an interaction can only be one formed by the last step (2 grains x 1 step's motion)
+    assert max(lab["missed"], default=0.0) <= 2 * lab["max_step"] * (1 + 1e-9)
+    assert len(lab["missed"]) == len(yade_trigger["missed"])
+    s0 = yade_trigger["stress"]
+    assert np.abs(lab["stress"] - s0).max() <= 1e-9 * np.abs(s0).max()
+    # clumps: refused (their members turn with the clump, which the bound does not cover)
+    clumpy = card.with_values(particle_shape="clump", clump_aspect_ratio=1.5)
+    engine._prepared(clumpy, validate_params(tt.PARAMS, dict(TINY, b=0.0)), 2, cache)
+    assert not engine.schedule_collider(O)
+    with pytest.raises(ValueError, match="clumps"):
+        ColliderSchedule().install()

@@ -142,6 +142,132 @@ def run_steps(n: int) -> None:
         step()
 
 
+class ColliderSchedule:
+    """Runs YADE's InsertionSortCollider in a deforming periodic cell of spheres only when a body may have moved
+    by its sweep distance since the collider's last run, as YADE intends, instead of at every step.
+
+    Why: YADE 2023.02a's NewtonIntegrator seeds the collider's trigger (``maxVelocitySq``, a displacement over
+    the sweep distance: the collider runs when it reaches 1) with the periodic cell's size change per step as a
+    squared speed in m^2/s^2 ("account for motion of the periodic boundary", NewtonIntegrator.cpp). Once the cell
+    boundary moves faster than 1 m/s the collider runs at every step whatever the bodies do; in the true-triaxial
+    shear at 2.4 MPa (8,927 spheres, 1.6 m/s) it ran 499 times in 500 steps, a third of the step's cost.
+
+    Rule (a PyRunner after NewtonIntegrator, every step; the collider is ``dead`` between its runs): each body's
+    displacement since the last run is bounded by D, with D += dt (|L|_F X + v_f) each step, where L is the
+    cell's velocity gradient, X bounds |position| (YADE's aabbExtrema at the last run, plus D and one sweep) and
+    v_f = sqrt(2 E_max / m_min) bounds every body's fluctuation speed (E_max the largest kinetic energy of one
+    body: YADE's kineticEnergy(findMaxId=True), whose fluctuation velocity is v - L x; m_min the lightest body):
+    |v| <= |L x| + |v - L x|. The collider runs at the next step (alive, and the trigger it reads from
+    NewtonIntegrator set to 2) once D reaches ``safety`` x its sweep
+    (verletDist; ``targetInterv`` off, so every bound has that sweep), which is stricter than YADE's own
+    per-body test. It also runs when YADE asks for a re-sort or the body count changes. Spheres only: clump
+    members turn with their clump, which this bound does not cover (the caller does not install it then).
+    """
+
+    LABEL = "colliderschedule"
+
+    def __init__(self, safety: float = 0.9):
+        self.safety = float(safety)
+        self.runs_seen = -1
+        self.displacement = float("inf")  # run at the next step: every sweep set to verletDist first
+        self.position_bound = 0.0
+        self.mass_min = 0.0
+        self.n_bodies = -1
+        self.sweep = 0.0
+        self.collider = None
+        self.newton = None
+        self.saved = {}
+
+    def _refresh_bodies(self, O):
+        masses = [b.state.mass for b in O.bodies if b is not None and b.dynamic]
+        self.mass_min = min(masses) if masses else 1.0
+        self.n_bodies = len(O.bodies)
+
+    def install(self, sweep: float | None = None):
+        """Put the schedule into YADE's loop with the collider's sweep ``sweep`` (m; default: its verletDist).
+        ``remove`` gives the collider back its settings."""
+        Y = load_yade()
+        O = Y.O
+        col = [e for e in O.engines if isinstance(e, Y.InsertionSortCollider)][0]
+        if any(b.isClump for b in O.bodies):
+            raise ValueError("ColliderSchedule: the scene has clumps (member displacement not bounded)")
+        ColliderSchedule.remove()
+        self.saved = {"verletDist": col.verletDist, "targetInterv": col.targetInterv}
+        if sweep is not None:
+            col.verletDist = float(sweep)
+        elif col.verletDist < 0:  # YADE's automatic value: |verletDist| x the smallest sphere radius
+            col.verletDist = abs(col.verletDist) * min(b.shape.radius for b in O.bodies
+                                                        if isinstance(b.shape, Y.Sphere))
+        if col.verletDist <= 0:
+            raise ValueError("ColliderSchedule: the collider has no sweep distance (verletDist 0)")
+        col.targetInterv = -1
+        self.newton = [e for e in O.engines if isinstance(e, Y.NewtonIntegrator)][0]
+        self.collider, self.sweep = col, float(col.verletDist)
+        self._run_next_step()
+        self.runs_seen = col.numAction
+        self.displacement = float("inf")
+        self._refresh_bodies(O)
+        import __main__
+        __main__._yade_lab_collider_schedule = self
+        O.engines = [e for e in O.engines if e.label != self.LABEL] + [
+            Y.PyRunner(iterPeriod=1, label=self.LABEL, command="_yade_lab_collider_schedule()")]
+
+    def __call__(self):
+        Y = load_yade()
+        O = Y.O
+        col = self.collider
+        L = O.cell.velGrad
+        norm_L = math.sqrt(sum(float(L[i, j]) ** 2 for i in range(3) for j in range(3)))
+        _, imax = Y.utils.kineticEnergy(True)
+        v_f = 0.0
+        if imax >= 0:
+            b = O.bodies[imax]
+            st = b.state
+            f = st.vel - L * (st.pos - st.vel * O.dt)
+            # YADE's rotational term uses angVel - cell spin; |angVel| + |spin| over-bounds it (spin <= |L|_F)
+            w = st.angVel.norm() + norm_L
+            e_max = 0.5 * st.mass * f.squaredNorm() + 0.5 * max(float(st.inertia[k]) for k in range(3)) * w * w
+            v_f = math.sqrt(2.0 * e_max / self.mass_min)
+        if col.numAction != self.runs_seen:  # it ran in this step, from the positions before this step's motion
+            self.runs_seen = col.numAction
+            lo, hi = Y.utils.aabbExtrema(0.0, True)
+            self.position_bound = max(max(abs(float(lo[k])), abs(float(hi[k]))) for k in range(3)) * math.sqrt(3.0)
+            self.displacement = 0.0
+        step = 1.05 * O.dt * (norm_L * (self.position_bound + self.displacement + self.sweep) + v_f)
+        self.displacement += step
+        due = (self.displacement + step >= self.safety * self.sweep or col.doSort
+               or len(O.bodies) != self.n_bodies)
+        if len(O.bodies) != self.n_bodies:
+            self._refresh_bodies(O)
+        if due:
+            self._run_next_step()
+        else:
+            col.dead = True
+
+    def _run_next_step(self):
+        """The collider runs at the next step: alive, and YADE's trigger (read from NewtonIntegrator) set above 1."""
+        self.collider.dead = False
+        self.newton.maxVelocitySq = max(float(self.newton.maxVelocitySq), 2.0)
+
+    @staticmethod
+    def remove():
+        """Take the schedule out of YADE's loop (if there) and give the collider back its own trigger, sweep and
+        targetInterv."""
+        Y = load_yade()
+        O = Y.O
+        import __main__
+        if not any(e.label == ColliderSchedule.LABEL for e in O.engines):
+            return
+        O.engines = [e for e in O.engines if e.label != ColliderSchedule.LABEL]
+        installed = getattr(__main__, "_yade_lab_collider_schedule", None)
+        for e in O.engines:
+            if isinstance(e, Y.InsertionSortCollider):
+                e.dead = False
+                if installed is not None and installed.collider is not None:
+                    e.verletDist = installed.saved["verletDist"]
+                    e.targetInterv = installed.saved["targetInterv"]
+
+
 def interleaved_ratio(lab_segment, bare_segment, repeats: int = 2) -> dict:
     """Lab against bare YADE alternated A B B A (``repeats`` = 2) in one process, so that a drift of the machine's
     speed cancels. ``lab_segment() -> (steps, particle-steps/s)`` runs the lab's stage; ``bare_segment(steps) ->

@@ -33,7 +33,7 @@ import time
 import numpy as np
 
 from . import load_yade, yade_version
-from .common import Stopwatch, check_finite, inertial_number, mat3_to_np, shear_rate_for_inertial_number
+from .common import ColliderSchedule, Stopwatch, check_finite, inertial_number, mat3_to_np, shear_rate_for_inertial_number
 from .contact import add_dyads, dyad_geometry, interaction_loop, make_particle_material, make_wall_material
 from ..errors import RunFailed
 from ..experiments.true_triaxial import (BASE_PREPARATION_KEYS, PREPARATION_KEYS, check_stress_path,
@@ -42,9 +42,13 @@ from ..experiments.true_triaxial import (BASE_PREPARATION_KEYS, PREPARATION_KEYS
                                          stress_path_goals)
 from ..spec import canonical_json
 
-PREP_VERSION = 3
+PREP_VERSION = 4  # 4: the collider runs on the lab's displacement bound (ColliderSchedule), not every step
 N_WALLS = 6  # walled box: x-, x+, y-, y+, z-, z+ (utils.aabbWalls order, TriaxialStressController's default ids)
 CHUNK = 200  # steps between servo convergence checks
+# The periodic cell's collider sweep (verletDist) with ColliderSchedule, times the smallest radius. Measured on the
+# 2.4 MPa, b = 0.5 shear of the 8,927-sphere cell, 500 steps each, interleaved (docs/true-triaxial.md, "Collider"):
+# 0.05 / 0.1 / 0.2 gave the same 15.9 s (mean of 2), YADE's own trigger 21.7 s.
+SWEEP_RADIUS_FRACTION = 0.1
 GEOMETRY_CARD_KEYS = ("diameter", "size_ratio", "density", "bulk_density", "stiffness", "stiffness_ratio",
                       "particle_shape", "clump_aspect_ratio")
 
@@ -230,8 +234,10 @@ def _switch_on_friction(card, density):
 
 
 def _strip_servo(O):
-    """The cached scene holds no servo (its PyRunner calls an object of this process): cell at rest."""
+    """The cached scene holds no servo and no collider schedule (their PyRunners call objects of this process):
+    cell at rest, collider on its own trigger."""
     Y = load_yade()
+    ColliderSchedule.remove()
     O.engines = [e for e in O.engines if e.label != "cellservo"]
     if O.periodic:
         O.cell.velGrad = Y.Matrix3(0, 0, 0, 0, 0, 0, 0, 0, 0)
@@ -465,6 +471,18 @@ class WallServo:
         self()
 
 
+def schedule_collider(O) -> bool:
+    """In a periodic cell of spheres, run the collider on the lab's displacement bound (``ColliderSchedule``:
+    YADE's own trigger fires at every step once the cell boundary moves faster than 1 m/s), with a sweep of
+    SWEEP_RADIUS_FRACTION of the smallest radius. Not with clumps or walls (YADE's trigger then). Returns
+    whether the schedule is on."""
+    Y = load_yade()
+    if not O.periodic or any(b.isClump for b in O.bodies):
+        return False
+    ColliderSchedule().install(sweep=SWEEP_RADIUS_FRACTION * min(b.shape.radius for b in _particles(O)))
+    return True
+
+
 def servo_hydrostatic(pressure, params, stage, max_rate, k, radius, density, log=None):
     """All three axes to ``pressure`` (Pa) by the CellServo until every stress is within servo_tolerance
     and the unbalanced force below unbalanced_tolerance. Returns the convergence record."""
@@ -474,6 +492,7 @@ def servo_hydrostatic(pressure, params, stage, max_rate, k, radius, density, log
         servo = CellServo((True, True, True), lambda s: (pressure, pressure, pressure), max_rate,
                           params["servo_tau_steps"], params["prepare_servo_period"], k, radius, density)
         servo.install()
+        schedule_collider(O)
     else:
         c = _wall_ctrl(O)
         c.stressMask = 7
@@ -502,8 +521,10 @@ def servo_hydrostatic(pressure, params, stage, max_rate, k, radius, density, log
         if log and (O.iter - start) % (CHUNK * 25) == 0:
             log(f"  {stage}: step {O.iter - start}, stress error {err:.3f}, unbalanced {ub:.3f}")
 
-def start_shear(params, rate, p, b, k, radius, density):
-    """Axis 1 strain-controlled at ``rate`` (1/s), axes 2 and 3 on the constant-p, constant-b path."""
+def start_shear(params, rate, p, b, k, radius, density, collider_schedule=True):
+    """Axis 1 strain-controlled at ``rate`` (1/s), axes 2 and 3 on the constant-p, constant-b path; in the
+    periodic cell the collider on the lab's schedule unless ``collider_schedule`` is False (crushing: bodies and
+    radii change between chunks)."""
     def goals(sig):
         s2, s3 = stress_path_goals(float(sig[0]), p, b)
         return (0.0, s2, s3)
@@ -516,6 +537,8 @@ def start_shear(params, rate, p, b, k, radius, density):
                       params["shear_tau_steps"], params["goal_period"], k, radius, density, strain_rate=rate,
                       feed_forward=path_feed_forward(rate, b))
     servo.install()
+    if collider_schedule:
+        schedule_collider(Y.O)
     return servo
 
 
@@ -660,7 +683,8 @@ def run_true_triaxial(card, params, seed, cache_dir=None, log=None) -> dict:
     if params["crushing"]:  # the sphere specimen of this p; the time step for the smallest possible fragment
         O.dt = params["timestep_safety"] * critical_timestep(card, rho, params["crush_min_diameter"], d,
                                                              prep["d_max_m"])
-    servo = start_shear(params, rate, p0, b0, card["stiffness"], 0.5 * d, rho)
+    servo = start_shear(params, rate, p0, b0, card["stiffness"], 0.5 * d, rho,
+                        collider_schedule=not params["crushing"])
     crusher = None
     if params["crushing"]:
         crusher = Crusher(params, rho, seed, servo)
