@@ -244,7 +244,8 @@ def bench_true_triaxial(out_dir, quick=False) -> dict:
                                "lab_over_bare": lab_rate / bare["particle_steps_per_s"], "target": 0.9,
                                "bare": "same specimen and engines, no servo PyRunner and no records: the lab test's "
                                        "cell deformation replayed with the mean rates of each record interval "
-                                       f"({bare['chunks']} O.run chunks)",
+                                       f"({bare['chunks']} O.run chunks), with YADE's own collider trigger (the "
+                                       "lab's ColliderSchedule belongs to the lab loop)",
                                "bare_contacts_end": bare.get("contacts_end")},
                 "sweep_extrapolation": sweep_extrapolation(single, eff),
                 "yade_version": prov["yade_version"], "lab_version": prov["lab_version"],
