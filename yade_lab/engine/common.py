@@ -1,8 +1,9 @@
 """Engine helpers shared by the experiments: stepping in chunks, stress from contacts, energy, checks.
 
-The lab never puts Python in YADE's per-step loop: it advances the scene in chunks (``run_steps``:
-``O.step()`` in the calling thread, which costs less than ``O.run(n, True)`` on small scenes) and samples
-between chunks, so a lab run costs the same per step as a bare YADE loop.
+The lab keeps Python out of YADE's per-step loop: it advances the scene in chunks (``run_steps``: ``O.step()``
+in the calling thread, which costs less than ``O.run(n, True)`` on small scenes) and samples between chunks, so a
+lab run costs the same per step as a bare YADE loop. The one exception is ``ColliderSchedule`` (the periodic
+true-triaxial cell), a per-step PyRunner of about 1 ms that saves the collider run YADE would make at every step.
 """
 from __future__ import annotations
 

@@ -11,8 +11,10 @@ Stages (steps and wall time of each recorded in the run's provenance):
    hydrostatic loading to p by the servo until stress and unbalanced force are within tolerance.
 3. ``shear``: axis 1 (x) strain-controlled at the rate of the target inertial number; axes 2 (y) and 3
    (z) stress-controlled with goals recomputed every ``goal_period`` steps from the measured sigma_1
-   (``stress_path_goals``: p and b constant). A PyRunner does only this goal update (it reads the
-   controller's own stress, a few microseconds); every other lab action runs between ``O.run`` chunks.
+   (``stress_path_goals``: p and b constant). Two PyRunners run inside YADE's loop: this goal update, and in
+   the periodic cell of spheres the collider schedule after every step (``schedule_collider``, about 1 ms: it
+   replaces YADE's collider trigger, which fires at every step once the cell moves faster than 1 m/s). Every
+   other lab action runs between ``O.run`` chunks.
 
 Axes: 1 = x (major, compressed), 2 = y (intermediate), 3 = z (minor). Strains are logarithmic,
 compression positive, stresses compression positive (kPa at the edges).
@@ -33,7 +35,8 @@ import time
 import numpy as np
 
 from . import load_yade, yade_version
-from .common import ColliderSchedule, Stopwatch, check_finite, inertial_number, mat3_to_np, shear_rate_for_inertial_number
+from .common import (ColliderSchedule, Stopwatch, check_finite, inertial_number, mat3_to_np,
+                     shear_rate_for_inertial_number)
 from .contact import add_dyads, dyad_geometry, interaction_loop, make_particle_material, make_wall_material
 from ..errors import RunFailed
 from ..experiments.true_triaxial import (BASE_PREPARATION_KEYS, PREPARATION_KEYS, check_stress_path,
@@ -46,7 +49,7 @@ PREP_VERSION = 4  # 4: the collider runs on the lab's displacement bound (Collid
 N_WALLS = 6  # walled box: x-, x+, y-, y+, z-, z+ (utils.aabbWalls order, TriaxialStressController's default ids)
 CHUNK = 200  # steps between servo convergence checks
 # The periodic cell's collider sweep (verletDist) with ColliderSchedule, times the smallest radius. Measured on the
-# 2.4 MPa, b = 0.5 shear of the 8,927-sphere cell, 500 steps each, interleaved (docs/true-triaxial.md, "Collider"):
+# 2.4 MPa, b = 0.5 shear of the 8,927-sphere cell, 500 steps each, interleaved (docs/true-triaxial.md, "The collider in the deforming cell"):
 # 0.05 / 0.1 / 0.2 gave the same 15.9 s (mean of 2), YADE's own trigger 21.7 s.
 SWEEP_RADIUS_FRACTION = 0.1
 GEOMETRY_CARD_KEYS = ("diameter", "size_ratio", "density", "bulk_density", "stiffness", "stiffness_ratio",
