@@ -63,9 +63,9 @@ def test_contact_law_without_precomputed_rotations_is_bitwise_the_same(card_name
                              ((5 * r, 11 * r, 6 * r), (6 * r, r, 7 * r))):
             O.bodies.append(Y.utils.box(centre, half, fixed=True, material=wall))
         loop = interaction_loop(card)
-        assert all(not g.updateRotations for g in loop.geomDispatcher.functors if hasattr(g, "updateRotations"))
-        for g in loop.geomDispatcher.functors:
-            g.updateRotations = update_rotations
+        sphere_sphere = [g for g in loop.geomDispatcher.functors if isinstance(g, Y.Ig2_Sphere_Sphere_ScGeom6D)]
+        assert len(sphere_sphere) == 1 and not sphere_sphere[0].updateRotations
+        sphere_sphere[0].updateRotations = update_rotations
         O.engines = [Y.ForceResetter(), Y.InsertionSortCollider([Y.Bo1_Sphere_Aabb(), Y.Bo1_Box_Aabb()]), loop,
                      Y.NewtonIntegrator(damping=0.2, gravity=(0, 0, -500.0))]
         O.dt = 0.3 * Y.utils.PWaveTimeStep()

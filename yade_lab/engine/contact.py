@@ -75,22 +75,20 @@ def make_wall_material(card, label="walls"):
 def interaction_loop(card, extra_geoms=()):
     """The InteractionLoop of the card's contact law (labelled ``ip2`` and ``law``).
 
-    Every ScGeom6D functor gets ``updateRotations=False``: the law's incremental form (``useIncrementalForm``)
-    takes the bending and twisting increments from the relative angular velocity (``getRelAngVel``), never from
-    the total relative rotation that ScGeom6D would otherwise precompute for each contact at every step (a
-    quaternion product and an angle-axis conversion, CohesiveFrictionalContactLaw.cpp / ScGeom.cpp, YADE
-    2023.02a). Measured on a compressed rockfill box (8,317 spheres, 23,588 contacts, rolling resistance, 300
-    steps, A B B A): InteractionLoop 7.0 -> 5.1 s, the step 1.35x faster, positions and angular velocities bitwise
-    the same (docs/material-cards.md; ``tests/test_engine_common.py``)."""
+    The sphere-sphere functor gets ``updateRotations=False`` (the box and facet functors have no such switch):
+    the law's incremental form (``useIncrementalForm``) takes the bending and twisting increments from the
+    relative angular velocity (``getRelAngVel``), never from the total relative rotation that ScGeom6D would
+    otherwise precompute for each contact at every step (a quaternion product and an angle-axis conversion,
+    CohesiveFrictionalContactLaw.cpp / ScGeom.cpp, YADE 2023.02a). Measured on a compressed rockfill box (8,317
+    spheres, 23,588 contacts, rolling resistance, 300 steps, A B B A, ``scripts/rotations_ab.py``):
+    InteractionLoop 7.0 -> 5.1 s, the step 1.35x faster, positions and angular velocities bitwise the same
+    (docs/material-cards.md; ``tests/test_engine_common.py``)."""
     Y = load_yade()
     ip2 = Y.Ip2_CohFrictMat_CohFrictMat_CohFrictPhys(label="ip2")
     law = Y.Law2_ScGeom6D_CohFrictPhys_CohesionMoment(label="law",
                                                       always_use_moment_law=card.has_rolling_resistance,
                                                       useIncrementalForm=True)
-    geoms = [Y.Ig2_Sphere_Sphere_ScGeom6D(), Y.Ig2_Box_Sphere_ScGeom6D(), *extra_geoms]
-    for g in geoms:
-        if hasattr(g, "updateRotations"):
-            g.updateRotations = False
+    geoms = [Y.Ig2_Sphere_Sphere_ScGeom6D(updateRotations=False), Y.Ig2_Box_Sphere_ScGeom6D(), *extra_geoms]
     return Y.InteractionLoop(geoms, [ip2], [law])
 
 
