@@ -113,7 +113,7 @@ sand-micro:
 	$(LAB) run sand-shear --out $(if $(filter results/,$(OUT)),results/sand-micro$(if $(QUICKFLAG),-quick,),$(OUT)) --seed $(SEED) --set "normal_stress_kpa=160 snapshots=true $(SET)" $(MATFLAG) $(QUICKFLAG)
 
 sand-bench:
-	$(PY) scripts/sand_bench.py --out results/bench $(if $(X2),--x2-sample $(X2),)
+	$(PY) scripts/sand_bench.py --out $(if $(filter results/,$(OUT)),results/bench,$(OUT)) $(if $(SCALES),--scales $(SCALES),) $(if $(THREADS),--threads $(THREADS),)
 
 # true-triaxial (seed 002, docs/true-triaxial.md): the 30-test p x b sweep as a yade-batch table; QUICK=1 a small
 # cell at 2.4 MPa with b = 0 and 1 (about a minute)

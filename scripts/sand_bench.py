@@ -1,16 +1,23 @@
 """Benchmark of the sand direct shear (seed 001) on this machine: ``make sand-bench`` -> results/bench/sand.json.
 
-1. The four times upscaled test at 160 kPa, run by the lab (one thread, default parameters: I = 2.5e-3); the
-   scene at the start of its shear stage is saved (``$YADE_LAB_SAND_SAVE_SHEAR_START``) and a bare YADE
-   ``O.run`` continues it in a fresh process (same packing, contacts, engines, lower-box velocity; no servo,
-   no sampling): ratio = lab particle-steps/s over the whole shear stage / bare particle-steps/s.
-2. ``--x2-sample STEPS``: the bare loop on a twice upscaled specimen (generated with a fast one-layer
-   settling under 100 g: a packing for timing only, not a test specimen), STEPS steps: the particle-steps/s
-   at 8x the particles. (The full x2 test, ~8,300 spheres, costs ~30 core-minutes here: run it with
-   ``make sand-coarse-graining`` when the CPU is available.)
-3. EXTRAPOLATION (labelled as such) of the unscaled test (~66,500 spheres, never run here): steps of each stage
-   x 4 (time step ~ smallest radius) over the measured x4 run, particles from the sieve table, at the
-   particle-steps/s of the finest sample (x2 bare x the lab/bare ratio, else x4).
+    PYTHONPATH=. /usr/bin/python3 scripts/sand_bench.py --out results/bench [--scales 4 2 1] [--threads N]
+
+For each upscaling factor in ``--scales`` (default 4; the issue's targets are 2: at most 10 min, and 1, the
+unscaled specimen: at most 2 h, both on this 2-core machine), the whole test at 160 kPa with the default
+parameters (I = 2.5e-3, 8 mm), run by the lab from an empty cache (generation, confinement and shear all
+timed) with ``--threads`` OpenMP threads (default: $OMP_NUM_THREADS or 1; set before YADE is imported):
+
+1. the lab's run: stage steps, wall times, checks (quasi-static by the inertial number and the unbalanced
+   force among them), peak and residual;
+2. bare loops continue the lab's final scene in memory for ``--bare-steps`` (same packing, contacts, engines,
+   time stepper, the lower half moving at the shear velocity again; no servo, no sampling, no rolling
+   refresh), once as YADE's ``O.run`` and once as ``O.step()`` in a Python loop: ratio = the lab's
+   particle-steps/s over its last ``--bare-steps`` shear steps (records carry the elapsed wall time) / the
+   faster bare loop's. For comparison, the former reference: the scene saved at the start of the shear
+   (``$YADE_LAB_SAND_SAVE_SHEAR_START``) reloaded in a fresh process and run by ``O.run``;
+3. for every target scale not run, an EXTRAPOLATION (labelled as such) from the finest scale run: steps of
+   each stage x (that scale / target scale) (the time step follows the smallest radius), particles from the
+   sieve table, at the finest run's particle-steps/s.
 """
 import argparse
 import json
@@ -24,86 +31,114 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
-from yade_lab.fileio import atomic_write_json  # noqa: E402
-from yade_lab.lab import build_specs  # noqa: E402
-from yade_lab.runner import PYTHON, run_spec  # noqa: E402
+#: the issue's wall-time targets on this 2-core machine (s)
+TARGETS_S = {2.0: 600.0, 1.0: 7200.0}
 
 
-def bare(spec, cache, steps):
-    code = ("import json,sys\nfrom yade_lab.spec import RunSpec\nfrom yade_lab.cards import validate_card\n"
-            "from yade_lab.engine.sandshear import bare_shear_throughput\n"
-            "s=RunSpec.from_json(sys.argv[1])\n"
-            "r=bare_shear_throughput(validate_card(s.material), s.params, s.seed, sys.argv[2], int(sys.argv[3]))\n"
-            "print('BARE'+json.dumps(r))\n")
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=ROOT)
-    t0 = time.perf_counter()
-    out = subprocess.run([PYTHON, "-c", code, spec.to_json(), cache, str(steps)], capture_output=True, text=True,
-                         env=env, cwd=ROOT)
-    for line in out.stdout.splitlines():
-        if line.startswith("BARE"):
-            r = json.loads(line[4:])
-            r["process_wall_time_s"] = time.perf_counter() - t0
-            return r
-    raise RuntimeError(out.stderr[-3000:])
-
-
-def bare_from_state(state, steps):
+def bare_from_state(state, steps, threads, loop):
     code = ("import json,sys\nfrom yade_lab.engine.sandshear import bare_throughput_from_state\n"
-            "print('BARE'+json.dumps(bare_throughput_from_state(sys.argv[1], int(sys.argv[2]))))\n")
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=ROOT)
-    out = subprocess.run([PYTHON, "-c", code, state, str(steps)], capture_output=True, text=True, env=env, cwd=ROOT)
+            "print('BARE'+json.dumps(bare_throughput_from_state(sys.argv[1], int(sys.argv[2]), sys.argv[3])))\n")
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads), PYTHONPATH=ROOT)
+    from yade_lab.runner import PYTHON
+    out = subprocess.run([PYTHON, "-c", code, state, str(steps), loop], capture_output=True, text=True, env=env,
+                         cwd=ROOT)
     for line in out.stdout.splitlines():
         if line.startswith("BARE"):
             return json.loads(line[4:])
     raise RuntimeError(out.stderr[-3000:])
 
 
+def run_scale(scale, pressure, work, threads, bare_steps, log=None):
+    from yade_lab.lab import build_specs
+    from yade_lab.runner import run_spec
+    spec = build_specs("sand-shear", sets={"upscale": scale, "normal_stress_kpa": pressure})[0]
+    tag = f"x{scale:g}"
+    state = os.path.join(work, f"{tag}-shear-start.yade")
+    os.environ["YADE_LAB_SAND_SAVE_SHEAR_START"] = state
+    t0 = time.perf_counter()
+    try:
+        res = run_spec(spec, os.path.join(work, tag), cache_dir=os.path.join(work, f"cache-{tag}"), log=log)
+    finally:
+        del os.environ["YADE_LAB_SAND_SAVE_SHEAR_START"]
+    wall = time.perf_counter() - t0
+    p = res.provenance
+    lab_pss = p["shear_particle_steps_per_s"]
+    n_bare = min(bare_steps, p["stage_steps"]["shear"])
+    # like for like: the lab's wall time over its last n_bare shear steps (records carry the step and the
+    # elapsed wall time; linear interpolation) against bare loops continuing the same scene in memory
+    from yade_lab.engine.sandshear import bare_continuation_throughput
+    import numpy as np
+    bares = {loop: bare_continuation_throughput(n_bare, loop) for loop in ("step", "run")}
+    bare = max(bares.values(), key=lambda b: b["particle_steps_per_s"])  # the faster bare loop is the reference
+    step, wall_s = np.asarray(res.series["step"]), np.asarray(res.series["elapsed_wall_time"])
+    lab_last = p["particles"] * n_bare / float(wall_s[-1] - np.interp(step[-1] - n_bare, step, wall_s))
+    # the former reference, kept for comparison: a bare O.run from the scene saved at the start of the shear
+    # and reloaded in a fresh process (a reloaded scene steps slower here: see docs/sand.md)
+    reloaded = bare_from_state(state, n_bare, threads, "run")
+    os.remove(state)
+    q = res.checks["quasi_static"]
+    row = {"upscale": scale, "particles": p["particles"], "contacts_end": p["contacts_end"], "wall_time_s": wall,
+           "stage_wall_time_s": p["stage_wall_time_s"], "stage_steps": p["stage_steps"],
+           "time_step": p.get("time_step"), "threads": threads,
+           "lab_shear_particle_steps_per_s": lab_pss,
+           "lab_last_steps_particle_steps_per_s": lab_last, "bare_particle_steps_per_s": bare["particle_steps_per_s"],
+           "bare_steps": n_bare, "lab_over_bare": lab_last / bare["particle_steps_per_s"],
+           "bare_loops_particle_steps_per_s": {k: b["particle_steps_per_s"] for k, b in bares.items()},
+           "bare_reloaded_start_particle_steps_per_s": reloaded["particle_steps_per_s"],
+           "lab_over_bare_note": "lab over its last bare_steps shear steps / the faster bare loop (YADE's O.run or "
+                                 "O.step() in a Python loop) continuing the same scene in memory for as many steps",
+           "quasi_static": q, "all_checks_ok": all(c.get("ok", True) for c in res.checks.values()),
+           "summary": res.summary, "inertial_number": spec.params["inertial_number"]}
+    if scale in TARGETS_S:
+        row["target_wall_time_s"] = TARGETS_S[scale]
+        row["target_met"] = bool(wall <= TARGETS_S[scale] and q["ok"])
+    return row
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="results/bench")
-    ap.add_argument("--x2-sample", type=int, default=0, help="bare steps on a x2 packing (0: skip)")
+    ap.add_argument("--scales", type=float, nargs="+", default=[4.0], help="upscaling factors run in full")
+    ap.add_argument("--pressure", type=float, default=160.0, help="normal stress (kPa)")
+    ap.add_argument("--threads", type=int, default=int(os.environ.get("OMP_NUM_THREADS", "1")))
     ap.add_argument("--bare-steps", type=int, default=4000)
     a = ap.parse_args(argv)
-    work = tempfile.mkdtemp(prefix="bench-sand-")
-    cache = os.path.join(work, "cache")
-    spec = build_specs("sand-shear", sets={"upscale": 4.0, "normal_stress_kpa": 160.0})[0]
-    state = os.path.join(work, "x4-shear-start.yade")
-    os.environ["YADE_LAB_SAND_SAVE_SHEAR_START"] = state
-    t0 = time.perf_counter()
-    res = run_spec(spec, os.path.join(work, "x4"), cache_dir=cache)
-    wall = time.perf_counter() - t0
-    del os.environ["YADE_LAB_SAND_SAVE_SHEAR_START"]
-    p = res.provenance
-    lab_pss = p["shear_particle_steps_per_s"]
-    b4 = bare_from_state(state, min(a.bare_steps, p["stage_steps"]["shear"]))
-    out = {"x4_160kpa": {"particles": p["particles"], "contacts_end": p["contacts_end"], "wall_time_s": wall,
-                         "stage_wall_time_s": p["stage_wall_time_s"], "stage_steps": p["stage_steps"],
-                         "dt_s": p["dt_s"], "lab_shear_particle_steps_per_s": lab_pss,
-                         "bare_particle_steps_per_s": b4["particle_steps_per_s"],
-                         "lab_over_bare": lab_pss / b4["particle_steps_per_s"], "checks": res.checks,
-                         "summary": res.summary, "inertial_number": spec.params["inertial_number"]},
-           "command": "make sand-bench", "threads": 1}
-    ratio = out["x4_160kpa"]["lab_over_bare"]
-    pss, basis = lab_pss, "x4 lab shear"
-    if a.x2_sample:
-        s2 = build_specs("sand-shear", sets={"upscale": 2.0, "normal_stress_kpa": 160.0, "layers": 1,
-                                             "generation_gravity_factor": 100.0, "generation_unbalanced": 0.5})[0]
-        b2 = bare(s2, cache, a.x2_sample)
-        out["x2_sample"] = dict(b2, note="bare loop on a fast one-layer 100 g packing (timing only)")
-        pss, basis = b2["particle_steps_per_s"] * ratio, "x2 bare x lab/bare ratio"
+    if a.threads < 1:
+        ap.error("--threads must be >= 1")
+    if os.environ.get("OMP_NUM_THREADS") != str(a.threads):
+        # YADE reads OMP_NUM_THREADS when it is imported: restart with it set
+        env = dict(os.environ, OMP_NUM_THREADS=str(a.threads))
+        os.execve(sys.executable, [sys.executable] + sys.argv, env)
     from yade_lab.cards import load_card
-    sys.path.insert(0, HERE)
-    from sand_coarse_graining import particles_at
+    from yade_lab.fileio import atomic_write_json
     from yade_lab.spec import validate_params
     from yade_lab.experiments import sand_shear as exp
-    n1, _, _ = particles_at(load_card(os.path.join(ROOT, exp.DEFAULT_CARD)), validate_params(exp.PARAMS, {}), 1.0)
-    steps1 = {k: v * 4 for k, v in p["stage_steps"].items()}
-    t1 = n1 * sum(steps1.values()) / pss
-    out["unscaled_160kpa_EXTRAPOLATED"] = {
-        "particles": n1, "steps": steps1, "particle_steps_per_s": pss, "basis": basis,
-        "wall_time_s_one_thread": t1, "wall_time_h_one_thread": t1 / 3600,
-        "note": "EXTRAPOLATION, not a run: x4 stage steps x 4 (dt ~ smallest radius), particles from the sieve "
-                "table, throughput of the finest sample; 2 threads would give at most ~1.8x"}
+    sys.path.insert(0, HERE)
+    from sand_coarse_graining import particles_at
+    work = tempfile.mkdtemp(prefix="bench-sand-")
+    out = {"command": "scripts/sand_bench.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+           "threads": a.threads, "normal_stress_kpa": a.pressure, "runs": {}}
+    for s in sorted(a.scales, reverse=True):
+        print(f"[sand-bench] x{s:g} at {a.pressure:g} kPa, {a.threads} thread(s)", flush=True)
+        out["runs"][f"x{s:g}"] = row = run_scale(s, a.pressure, work, a.threads, a.bare_steps,
+                                                 log=lambda m: print(m, flush=True))
+        print(f"[sand-bench] x{s:g}: {row['particles']} spheres, {row['wall_time_s']:.1f} s, lab/bare "
+              f"{row['lab_over_bare']:.3f}, checks ok {row['all_checks_ok']}", flush=True)
+    finest = out["runs"][f"x{min(a.scales):g}"]
+    card = load_card(os.path.join(ROOT, exp.DEFAULT_CARD))
+    for target in sorted(TARGETS_S):
+        if target in a.scales or target > min(a.scales):
+            continue
+        n, _, _ = particles_at(card, validate_params(exp.PARAMS, {}), target)
+        f = finest["upscale"] / target
+        steps = {k: v * f for k, v in finest["stage_steps"].items()}
+        t = n * sum(steps.values()) / finest["lab_shear_particle_steps_per_s"]
+        out[f"x{target:g}_EXTRAPOLATED"] = {
+            "particles": n, "steps": steps, "particle_steps_per_s": finest["lab_shear_particle_steps_per_s"],
+            "basis": f"x{finest['upscale']:g} run, {a.threads} thread(s)", "wall_time_s": t,
+            "target_wall_time_s": TARGETS_S[target],
+            "note": "EXTRAPOLATION, not a run: stage steps x upscale ratio (dt ~ smallest radius), particles "
+                    "from the sieve table, the finest run's shear throughput"}
     os.makedirs(a.out, exist_ok=True)
     atomic_write_json(os.path.join(a.out, "sand.json"), out)
     print(json.dumps(out, indent=1, default=str))

@@ -165,6 +165,75 @@ def test_denser_specimen_has_higher_peak(dense_and_loose):
     assert peak_d > peak_l, (peak_d, peak_l)
 
 
+@pytest.mark.yade
+def test_stiffness_time_step_is_larger_and_sees_every_stiffness(dense_and_loose):
+    """The shear steps at 0.7 x YADE's stiffness-based critical step, never above the Rayleigh
+    step; that step accounts for the normal, tangential and rolling stiffness of every contact (computed here
+    independently on the final scene), and is larger than the former fixed 0.3 x Rayleigh step."""
+    from yade_lab.engine import load_yade
+    Y = load_yade()
+    O = Y.O
+    for name, r in dense_and_loose.items():
+        ts = r["info"]["time_step"]
+        assert ts["stiffness_based_in_shear"] and ts["stiffness_timestep_safety"] == 0.7
+        assert ts["shear_max_s"] <= ts["rayleigh_s"] * (1 + 1e-12)
+        assert ts["shear_mean_s"] > 1.2 * 0.3 * ts["rayleigh_s"], (name, ts)
+        assert r["info"]["rolling"]["refreshes"] >= 2
+    # the loose run's final scene is still loaded: per-body critical steps sqrt(2 m / K) with K the largest
+    # diagonal term of the translational and of the rotational stiffness (k_s R^2 + k_r) of its contacts
+    n = len(O.bodies)
+    kt = np.zeros((n, 3))
+    kr = np.zeros((n, 3))
+    for i in O.interactions:
+        if not i.isReal or i.phys.normalForce.norm() == 0:
+            continue
+        nn = np.array(i.geom.normal) ** 2
+        kn, ks, krol = i.phys.kn, i.phys.ks, i.phys.kr
+        assert krol > 0
+        for b, R in ((i.id1, i.geom.refR1), (i.id2, i.geom.refR2)):
+            kt[b] += nn * (kn - ks) + ks
+            kr[b] += np.array([nn[1] + nn[2], nn[0] + nn[2], nn[0] + nn[1]]) * ks * R * R + krol
+    crit = []
+    for b in O.bodies:
+        if b.dynamic and kt[b.id].max() > 0:
+            crit.append(min(math.sqrt(2 * b.state.mass / kt[b.id].max()),
+                            math.sqrt(2 * b.state.inertia[0] / kr[b.id].max())))
+    # the step of the last update (<= 50 steps ago, contacts change little) within 5 %
+    assert O.dt <= 0.7 * min(crit) * 1.05, (O.dt, min(crit))
+    assert O.dt >= 0.7 * min(crit) * 0.8, (O.dt, min(crit))
+
+
+@pytest.mark.yade
+def test_rolling_stiffness_is_ai_type_c_on_every_contact(dense_and_loose):
+    """After a refresh every contact has k_r = 2.25 k_n mu_r^2 R*^2 and the plastic limit mu_r R*; contacts formed
+    before the next refresh get the 5th percentile of those k_r."""
+    from yade_lab.engine import load_yade
+    from yade_lab.engine import sandshear
+    Y = load_yade()
+    O = Y.O
+    rad = np.zeros(len(O.bodies))
+    for b in O.bodies:
+        if isinstance(b.shape, Y.Sphere):
+            rad[b.id] = b.shape.radius
+
+    class Box:
+        radius_by_id = rad
+        ip2 = O.engines[2].physDispatcher.functors[0]
+
+    krot = sandshear._refresh_rolling(Box, 0.4)
+    seen = []
+    for i in O.interactions:
+        if not i.isReal:
+            continue
+        r1, r2 = rad[i.id1], rad[i.id2]
+        rs = r1 * r2 / (r1 + r2) if r1 > 0 and r2 > 0 else max(r1, r2)
+        assert i.phys.kr == pytest.approx(2.25 * i.phys.kn * 0.16 * rs * rs, rel=1e-12)
+        assert i.phys.maxBendPl == pytest.approx(0.4 * rs, rel=1e-12)
+        seen.append(i.phys.kr)
+    assert len(seen) > 100
+    assert krot == pytest.approx(np.percentile(seen, 5.0)) and Box.ip2.krot == krot
+
+
 # ---- micromechanics post-processing on synthetic data (no YADE) -----------------------------------------
 def test_polar_distribution_and_shear_band_on_synthetic_data():
     from yade_lab.post.sand_micro import orientation_distribution, shear_band

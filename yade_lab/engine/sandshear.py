@@ -40,11 +40,17 @@ every scale and pressure; the SI gains used are reported.
 
 Contact law: Ip2_FrictMat_FrictMat_MindlinPhys + Law2_ScGeom_MindlinPhys_Mindlin(includeMoment=True):
 Hertz normal force, Mindlin tangential stiffness, Coulomb limit (Eqs. 3-6 exactly); rolling: an elastic
-spring with constant stiffness kr (``krot``) capped at maxBendPl |Fn| (the elastic-plastic spring of
-Ai et al., Eqs. 8-9; kr of Eq. 10 is force dependent, here the median of 2.25 kn mu_r^2 R*^2 over the
-contacts at the start of shear), maxBendPl = mu_r R* for every contact existing at the start of shear
-and eta Rmean = (mu_r / 2) (R1 + R2) / 2 for later ones (exact for equal spheres); no rolling viscous
-damping (Eq. 11), no twisting resistance. See docs/sand.md.
+spring capped at maxBendPl |Fn| (the elastic-plastic spring of Ai et al., Eqs. 8-9). Its stiffness is Ai's
+type-C value kr = 2.25 kn mu_r^2 R*^2 per contact from its current normal stiffness, and maxBendPl = mu_r R*,
+set on every contact at the start of shear and refreshed every ``rolling_refresh_steps``; a contact formed
+between two refreshes has YADE's constant ``krot`` (the 5th percentile of the refreshed values) and
+maxBendPl = eta Rmean = (mu_r / 2) (R1 + R2) / 2 until the next one. No rolling viscous damping (Eq. 11), no
+twisting resistance. See docs/sand.md.
+
+Time step: generation and confinement ``timestep_safety`` x the Rayleigh step of the smallest sphere; the
+shear ``stiffness_timestep_safety`` x YADE's stiffness-based critical step (GlobalStiffnessTimeStepper, every
+contact's normal, tangential and rolling stiffness), never above the Rayleigh step. The servo's chunk and
+the rolling refresh are counted in steps of the confinement's step, so they keep their physical intervals.
 """
 from __future__ import annotations
 
@@ -153,6 +159,7 @@ class SandBox:
         self.upper_half = [self.upper_left, self.upper_right, self.upper_front, self.upper_back, self.top]
         self.n_walls = len(O.bodies)
         self.sphere_ids = []
+        self.radius_by_id = np.zeros(self.n_walls)
         self.v_sum = 0.0
         self.e_prev = None
 
@@ -160,21 +167,40 @@ class SandBox:
         Y = load_yade()
         ids = Y.O.bodies.append([Y.utils.sphere(tuple(c), float(r), material=self.pmat) for c, r in zip(centres, radii)])
         self.sphere_ids += list(ids)
+        rad = np.zeros(len(Y.O.bodies))
+        rad[:len(self.radius_by_id)] = self.radius_by_id
+        rad[list(ids)] = radii
+        self.radius_by_id = rad  # sphere radius (m) by body id, 0 for the walls
         return ids
 
     def engines(self, dt, damping, gravity, rolling=None):
-        """rolling: None (no rolling friction) or (krot, eta)."""
+        """rolling: None (no rolling friction) or (krot, eta); dt (s) constant until ``add_stepper``."""
         Y = load_yade()
         O = Y.O
         krot, eta = rolling if rolling else (0.0, 0.0)
-        O.engines = [Y.ForceResetter(),
-                     Y.InsertionSortCollider([Y.Bo1_Sphere_Aabb(), Y.Bo1_Box_Aabb()], label="collider"),
-                     Y.InteractionLoop([Y.Ig2_Sphere_Sphere_ScGeom(), Y.Ig2_Box_Sphere_ScGeom()],
-                                       [Y.Ip2_FrictMat_FrictMat_MindlinPhys(krot=krot, ktwist=0.0, eta=eta, label="ip2")],
-                                       [Y.Law2_ScGeom_MindlinPhys_Mindlin(includeMoment=rolling is not None,
-                                                                          label="law")]),
-                     Y.NewtonIntegrator(damping=damping, gravity=Y.Vector3(0, 0, -gravity), label="newton")]
+        self.ip2 = Y.Ip2_FrictMat_FrictMat_MindlinPhys(krot=krot, ktwist=0.0, eta=eta, label="ip2")
+        self.law = Y.Law2_ScGeom_MindlinPhys_Mindlin(includeMoment=rolling is not None, label="law")
+        engines = [Y.ForceResetter(),
+                   Y.InsertionSortCollider([Y.Bo1_Sphere_Aabb(), Y.Bo1_Box_Aabb()], label="collider"),
+                   Y.InteractionLoop([Y.Ig2_Sphere_Sphere_ScGeom(), Y.Ig2_Box_Sphere_ScGeom()], [self.ip2],
+                                     [self.law])]
+        engines.append(Y.NewtonIntegrator(damping=damping, gravity=Y.Vector3(0, 0, -gravity), label="newton"))
+        O.engines = engines
         O.dt = dt
+
+    def add_stepper(self, safety, interval, max_dt):
+        """YADE's GlobalStiffnessTimeStepper before NewtonIntegrator: every ``interval`` steps dt becomes
+        ``safety`` x its critical step estimate sqrt(2 m / K) over the translational and rotational stiffness K
+        (normal, tangential and rolling) of every body's contacts, never above ``max_dt`` (s) and growing by
+        at most 5 % per update from the current dt."""
+        Y = load_yade()
+        O = Y.O
+        engines = [e for e in O.engines if not isinstance(e, Y.GlobalStiffnessTimeStepper)]
+        k = next(j for j, e in enumerate(engines) if isinstance(e, Y.NewtonIntegrator))
+        engines.insert(k, Y.GlobalStiffnessTimeStepper(timestepSafetyCoefficient=safety,
+                                                       timeStepUpdateInterval=int(interval), defaultDt=O.dt,
+                                                       maxDt=max_dt, previousDt=O.dt, label="stepper"))
+        O.engines = engines
 
     # ---- measurement
     def force(self, ids) -> np.ndarray:
@@ -430,42 +456,71 @@ def _servo_until_settled(box, target_force, params, v_max, log):
                 f"unbalanced {ub:.3f}")
 
 
+def _stepper(params, dt_rayleigh):
+    """(safety, interval, max_dt) of the stiffness-based time step of the shear, or None (the Rayleigh step x
+    ``timestep_safety`` throughout, as generation and confinement). max_dt is the Rayleigh step of the smallest
+    sphere: never above the paper's (the minimum of the Hertz and Rayleigh steps)."""
+    safety = params["stiffness_timestep_safety"]
+    if safety <= 0:
+        return None
+    return safety, params["timestep_update_interval"], dt_rayleigh
+
+
+#: quantile of the per-contact rolling stiffness given to contacts formed between two refreshes
+NEW_CONTACT_KR_QUANTILE = 5.0
+
+
+def _refresh_rolling(box, mur) -> float:
+    """Ai et al.'s type-C rolling stiffness on every contact, from its current normal tangent stiffness:
+    kr = 2.25 kn mu_r^2 R*^2 (N m/rad), and the plastic limit maxBendPl = mu_r R* (m; |M| <= mu_r R* |Fn|),
+    R* = R1 R2 / (R1 + R2) (a wall contact: R* = R). Contacts formed before the next refresh get YADE's
+    constant ``krot`` (set here to the NEW_CONTACT_KR_QUANTILE-th percentile of the values just set: low enough
+    not to limit the time step on a small sphere) and maxBendPl = eta Rmean. Returns that constant."""
+    Y = load_yade()
+    O = Y.O
+    rad = box.radius_by_id
+    c = 2.25 * mur * mur
+    krs = []
+    for i in O.interactions:
+        if not i.isReal:
+            continue
+        ra, rb = rad[i.id1], rad[i.id2]
+        rs = rb if ra == 0.0 else ra if rb == 0.0 else ra * rb / (ra + rb)
+        ph = i.phys
+        k = c * ph.kn * rs * rs
+        ph.kr = k
+        ph.ktw = 0.0
+        ph.maxBendPl = mur * rs
+        krs.append(k)
+    krot = float(np.percentile(krs, NEW_CONTACT_KR_QUANTILE)) if krs else 0.0
+    box.ip2.krot = krot
+    return krot
+
+
 def _switch_to_shear_contacts(box, card, params):
-    """Card friction and rolling friction on every existing contact (and for new ones); returns (krot, eta)."""
+    """Card friction and rolling friction on every existing contact (and for new ones); returns the rolling
+    stiffness summary {'kr_median', 'kr_p5', 'krot_new'} (N m/rad) and eta of YADE's Ip2."""
     Y = load_yade()
     O = Y.O
     mu = card["friction"]
     mur = card.get("rolling_resistance", 0.0)
     box.pmat.frictionAngle = math.atan(mu)
     tw = math.tan(min(math.atan(mu), math.atan(card["wall_friction"])))
-    krs = []
-    contacts = []
     for i in O.interactions:
         if not i.isReal:
             continue
         wall = i.id1 < box.n_walls or i.id2 < box.n_walls
         i.phys.tangensOfFrictionAngle = tw if wall else mu
-        if wall:
-            r = O.bodies[i.id2 if i.id1 < box.n_walls else i.id1].shape.radius
-            rstar = r
-        else:
-            r1, r2 = O.bodies[i.id1].shape.radius, O.bodies[i.id2].shape.radius
-            rstar = r1 * r2 / (r1 + r2)
-            krs.append(2.25 * i.phys.kn * mur ** 2 * rstar ** 2)
-        contacts.append((i, rstar))
-    krot = float(np.median(krs)) if krs else 0.0
-    if mur > 0:
-        for i, rstar in contacts:
-            i.phys.kr = krot
-            i.phys.ktw = 0.0
-            i.phys.maxBendPl = mur * rstar
     eta = 0.5 * mur
-    for e in O.engines:
-        if isinstance(e, Y.InteractionLoop):
-            ip2 = e.physDispatcher.functors[0]
-            ip2.krot, ip2.eta, ip2.ktwist = (krot, eta, 0.0) if mur > 0 else (0.0, 0.0, 0.0)
-            e.lawDispatcher.functors[0].includeMoment = mur > 0
-    return krot, eta
+    box.ip2.eta, box.ip2.ktwist = (eta, 0.0) if mur > 0 else (0.0, 0.0)
+    box.ip2.krot = 0.0
+    box.law.includeMoment = mur > 0
+    summary = {"kr_median": 0.0, "kr_p5": 0.0, "krot_new": 0.0}
+    if mur > 0:
+        krot = _refresh_rolling(box, mur)
+        krs = [i.phys.kr for i in O.interactions if i.isReal]
+        summary = {"kr_median": float(np.median(krs)), "kr_p5": float(np.percentile(krs, 5.0)), "krot_new": krot}
+    return summary, eta
 
 
 def _contacts_array(box):
@@ -520,9 +575,9 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
     box = SandBox(card, params, card["young_modulus"], params["generation_friction"], highest + 0.05 * d_max, d_max)
     box.d50 = d50
     box.add_spheres(centres, radii)
-    dt = params["timestep_safety"] * rayleigh_timestep(float(radii.min()), rho, card["young_modulus"],
-                                                       card["poisson_ratio"])
-    box.engines(dt, params["prepare_damping"], GRAVITY)
+    dt_rayleigh = rayleigh_timestep(float(radii.min()), rho, card["young_modulus"], card["poisson_ratio"])
+    dt_ref = params["timestep_safety"] * dt_rayleigh  # the confinement's step; the servo's chunk is defined at it
+    box.engines(dt_ref, params["prepare_damping"], GRAVITY)
     v_max = shear_rate_for_inertial_number(params["prepare_inertial_number"], d50, rho, sigma) * geo["height"]
     gap = box.top_z() - prep["surface_height_m"]
     it_approach = O.iter
@@ -537,7 +592,11 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
     emax, emin = params["e_max"], params["e_min"]
     # ---- shear
     watch.start("shear")
-    krot, eta = _switch_to_shear_contacts(box, card, params)
+    rolling, eta = _switch_to_shear_contacts(box, card, params)
+    mur = card.get("rolling_resistance", 0.0)
+    stepper = _stepper(params, dt_rayleigh)
+    if stepper:  # from the confinement's step, growing by at most 5 % per update
+        box.add_stepper(*stepper)
     for e in O.engines:
         if isinstance(e, Y.NewtonIntegrator):
             e.damping = card["damping"]
@@ -545,8 +604,10 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
     v_max = max(v_max, v)  # the top plate must be able to follow a dilation as fast as the shear itself
     u_max = params["shear_displacement_mm"] * 1e-3
     chunk = int(params["servo_chunk"])
-    total = int(math.ceil(u_max / v / O.dt))
-    per_rec = max(1, int(round(total / int(params["records"]) / chunk)))
+    du_rec = u_max / int(params["records"])  # a record every du_rec of travel (the time step may change)
+    # the servo acts every servo_chunk steps of the confinement's step dt_ref, and the rolling stiffness is
+    # refreshed every rolling_refresh_steps of it: the same physical intervals whatever the time step
+    refresh_time = int(params["rolling_refresh_steps"]) * dt_ref
     x0 = box.lower_x()
     micro = {}
     if snapshot_base:
@@ -563,9 +624,12 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
     if state:  # benchmark plumbing (scripts/sand_bench.py): the exact scene the shear stage starts from
         O.save(state)
     it0 = O.iter
+    time0 = O.time
     t0 = time.perf_counter()
     rows = []
-    k = 0
+    next_rec = 0.0
+    next_refresh = O.time + refresh_time
+    refreshes = 1 if mur > 0 else 0
     A0 = geo["area"]
     while True:
         u = box.lower_x() - x0
@@ -574,7 +638,9 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
                 if tag not in times and u >= um - 1e-12:
                     times[tag] = O.time
                     micro[name] = box.positions()
-        if k % per_rec == 0 or u >= u_max - 1e-12:
+        if u >= next_rec - 1e-12 or u >= u_max - 1e-12:
+            while next_rec <= u + 1e-12:
+                next_rec += du_rec
             fu, fl = box.force(box.upper_half), box.force(box.lower_half)
             area = rectangular_contact_area(geo["width"], geo["length"], u)  # Eq. 13: A(dh) = W (L - dh)
             fn = box.top_force()
@@ -586,19 +652,23 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
                          "unbalanced_force": float(Y.utils.unbalancedForce()),
                          "coordination": float(Y.utils.avgNumInteractions(skipFree=False)),
                          "inertial_number": inertial_number(v / L, d50, rho, max(fn / A0, 1.0)),
-                         "step": float(O.iter - it0), "time": float((O.iter - it0) * O.dt)})
+                         "step": float(O.iter - it0), "time": float(O.time - time0), "time_step": float(O.dt),
+                         "elapsed_wall_time": time.perf_counter() - t0})
             if log and len(rows) % 20 == 0:
                 log(f"  shear: u {u * 1e3:.2f} mm, tau {rows[-1]['shear_stress'] / 1e3:.2f} kPa, "
                     f"sigma_n {fn / A0 / 1e3:.2f} kPa")
         if u >= u_max - 1e-12:
             break
-        n = min(chunk, max(1, int(math.ceil((u_max - u) / v / O.dt))))
+        n = min(max(1, int(round(chunk * dt_ref / O.dt))), max(1, int(math.ceil((u_max - u) / v / O.dt))))
         vz, _ = box.pid_velocity(target_force, n * O.dt, params["servo_kp"], params["servo_ki"], params["servo_kd"],
                                  v_max)
         box.set_top_velocity(vz)
         run_steps(n)
         check_finite("shear")
-        k += 1
+        if mur > 0 and O.time >= next_refresh:
+            _refresh_rolling(box, mur)
+            refreshes += 1
+            next_refresh = O.time + refresh_time
     wall = time.perf_counter() - t0
     steps = {"generate": prep["steps"], "confine": conv["steps"] + conv["approach_steps"], "shear": O.iter - it0}
     if snapshot_base:
@@ -609,6 +679,8 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
         micro["times"] = np.array([times.get(t, np.nan) for t in "abcd"])
     box.set_lower_velocity(0.0)
     box.set_top_velocity(0.0)
+    global _LAST
+    _LAST = (box, v)  # benchmark plumbing: bare_continuation_throughput continues this scene
     watch.stop()
     escaped = box.escaped()
     series = {key: np.array([row[key] for row in rows]) for key in rows[0]}
@@ -616,7 +688,7 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
     units = {"shear_displacement": "m", "contact_area": "m2", "shear_force_upper": "N", "shear_force_lower": "N",
              "shear_stress": "Pa", "normal_force": "N", "normal_stress": "Pa", "normal_stress_on_plane": "Pa",
              "normal_displacement": "m", "void_ratio": "-", "unbalanced_force": "-", "coordination": "-",
-             "inertial_number": "-", "step": "-", "time": "s"}
+             "inertial_number": "-", "step": "-", "time": "s", "time_step": "s", "elapsed_wall_time": "s"}
     n_sph = len(box.sphere_ids)
     n_contacts = int(O.interactions.countReal())
     info = {"preparation": prep, "particles": n_sph, "contacts_end": n_contacts, "box": geo, "density": rho,
@@ -626,7 +698,16 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
             "void_ratio_end": float(series["void_ratio"][-1]),
             "specimen_height_at_shear_start_m": h0, "shear_velocity_m_per_s": v, "shear_rate_length_scale_m": L,
             "shear_rate_per_s": v / L, "servo_max_velocity_m_per_s": v_max, "confinement": conv,
-            "rolling": {"krot_N_m_per_rad": krot, "eta_yade": eta, "mu_r": card.get("rolling_resistance", 0.0),
+            "time_step": {"rayleigh_s": dt_rayleigh, "confinement_s": dt_ref,
+                          "shear_min_s": float(np.min(series["time_step"])),
+                          "shear_max_s": float(np.max(series["time_step"])),
+                          "shear_mean_s": float(series["time"][-1] / max(steps["shear"], 1)),
+                          "stiffness_based_in_shear": stepper is not None,
+                          "stiffness_timestep_safety": params["stiffness_timestep_safety"]},
+            "rolling": {"kr_model": "per contact: 2.25 kn mu_r^2 R*^2 (Ai type C), refreshed every "
+                                    f"{refresh_time:.3g} s",  "kr_median_start_N_m_per_rad": rolling["kr_median"],
+                        "kr_p5_start_N_m_per_rad": rolling["kr_p5"], "krot_new_contacts_start_N_m_per_rad":
+                        rolling["krot_new"], "refreshes": refreshes, "eta_yade": eta, "mu_r": mur,
                         "rolling_damping_card": card.get("rolling_damping", 0.0),
                         "rolling_damping_modelled": False},
             "stage_steps": steps, "stage_wall_time_s": watch.stages,
@@ -686,10 +767,12 @@ def bare_shear_throughput(card, params, seed, cache_dir, steps) -> dict:
     d50 = _d50(2 * radii)
     box = SandBox(card, params, card["young_modulus"], card["friction"], prep["surface_height_m"], float(2 * radii.max()))
     box.add_spheres(centres, radii)
-    dt = params["timestep_safety"] * rayleigh_timestep(float(radii.min()), rho, card["young_modulus"],
-                                                       card["poisson_ratio"])
+    dt_rayleigh = rayleigh_timestep(float(radii.min()), rho, card["young_modulus"], card["poisson_ratio"])
     mur = card.get("rolling_resistance", 0.0)
-    box.engines(dt, card["damping"], GRAVITY, rolling=(1e-6, 0.5 * mur) if mur > 0 else None)
+    box.engines(params["timestep_safety"] * dt_rayleigh, card["damping"], GRAVITY,
+                rolling=(1e-6, 0.5 * mur) if mur > 0 else None)
+    if _stepper(params, dt_rayleigh):
+        box.add_stepper(*_stepper(params, dt_rayleigh))
     O.run(200, True)  # contacts exist
     v, _ = shear_velocity(params, d50, rho)
     box.set_lower_velocity(v)
@@ -700,15 +783,53 @@ def bare_shear_throughput(card, params, seed, cache_dir, steps) -> dict:
             "particle_steps_per_s": len(box.sphere_ids) * steps / wall}
 
 
-def bare_throughput_from_state(path, steps) -> dict:
-    """Particle-steps/s of a bare ``O.run(steps)`` from a scene saved at the start of the lab's shear stage
-    (same packing, contacts, engines and lower-box velocity; no servo, no sampling, no Python between steps)."""
+_LAST = None
+
+
+def bare_continuation_throughput(steps, loop="run") -> dict:
+    """Particle-steps/s of a bare loop continuing, in this process, the scene the last ``run_sand_shear`` left
+    (same packing, contacts, engines, time stepper, in memory: not reloaded), the lower half moving at the
+    shear velocity again and the top plate still; no servo, no sampling, no rolling refresh. ``loop`` "run"
+    is YADE's ``O.run(steps, True)``, "step" ``O.step()`` called ``steps`` times. The reference of the lab's
+    throughput over its last steps (scripts/sand_bench.py)."""
+    if _LAST is None:
+        raise RuntimeError("bare_continuation_throughput: no sand shear has run in this process")
+    Y = load_yade()
+    O = Y.O
+    box, v = _LAST
+    box.set_lower_velocity(v)
+    box.set_top_velocity(0.0)
+    t0 = time.perf_counter()
+    if loop == "run":
+        O.run(int(steps), True)
+    elif loop == "step":
+        for _ in range(int(steps)):
+            O.step()
+    else:
+        raise ValueError(f"loop must be 'run' or 'step', got {loop!r}")
+    wall = time.perf_counter() - t0
+    box.set_lower_velocity(0.0)
+    n = len(box.sphere_ids)
+    return {"particles": n, "steps": int(steps), "wall_time_s": wall, "particle_steps_per_s": n * steps / wall,
+            "contacts": int(O.interactions.countReal()), "loop": loop}
+
+
+def bare_throughput_from_state(path, steps, loop="run") -> dict:
+    """Particle-steps/s of a bare loop from a scene saved at the start of the lab's shear stage (same packing,
+    contacts, engines and lower-box velocity; no servo, no sampling): ``loop`` "run" is YADE's own
+    ``O.run(steps, True)``, "step" ``O.step()`` called ``steps`` times (the lab's stepping, without the lab)."""
     Y = load_yade()
     O = Y.O
     O.load(path)
     n = sum(1 for b in O.bodies if isinstance(b.shape, Y.Sphere))
     t0 = time.perf_counter()
-    O.run(int(steps), True)
+    if loop == "run":
+        O.run(int(steps), True)
+    elif loop == "step":
+        for _ in range(int(steps)):
+            O.step()
+    else:
+        raise ValueError(f"loop must be 'run' or 'step', got {loop!r}")
     wall = time.perf_counter() - t0
     return {"particles": n, "steps": int(steps), "wall_time_s": wall, "particle_steps_per_s": n * steps / wall,
             "contacts": int(O.interactions.countReal())}

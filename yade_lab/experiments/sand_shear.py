@@ -79,8 +79,19 @@ PARAMS = {
                                      minimum=1e-6, maximum=10.0),
     "step_budget": Param(400000, "-", "step budget per stage (layer settling, confinement)", minimum=100,
                          kind="int"),
-    "timestep_safety": Param(0.3, "-", "time step / Rayleigh time step of the smallest sphere", minimum=0.01,
+    "timestep_safety": Param(0.3, "-", "time step / Rayleigh time step of the smallest sphere (generation and "
+                                       "confinement; shear with stiffness_timestep_safety 0)", minimum=0.01,
                              maximum=1.0),
+    "stiffness_timestep_safety": Param(0.7, "-", "shear: time step / YADE's stiffness-based critical step "
+                                                 "(GlobalStiffnessTimeStepper, normal, tangential and rolling "
+                                                 "stiffness of every contact), never above the Rayleigh step; "
+                                                 "0: timestep_safety x the Rayleigh step",
+                                       minimum=0.0, maximum=1.0),
+    "timestep_update_interval": Param(50, "-", "steps between two updates of the stiffness-based time step",
+                                      minimum=1, maximum=100000, kind="int"),
+    "rolling_refresh_steps": Param(200, "-", "interval between two refreshes of the per-contact rolling "
+                                             "stiffness and plastic limit in shear, in steps of the confinement's "
+                                             "time step (servo_chunk is counted the same way)", minimum=1, maximum=10 ** 9, kind="int"),
     "prepare_damping": Param(0.3, "-", "local damping during generation and confinement (shear: the card's)",
                              minimum=0.0, maximum=0.99),
     "e_max": Param(0.74, "-", "maximum void ratio of the sand (laboratory)", minimum=0.0),
