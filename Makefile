@@ -100,7 +100,7 @@ sand-shear:
 
 SCG_OUT := $(if $(filter results/,$(OUT)),results/sand-coarse-graining,$(OUT))
 sand-coarse-graining:
-	$(PY) scripts/sand_coarse_graining.py --out $(SCG_OUT) $(if $(SCALES),--scales $(SCALES),) $(if $(SEEDS),--seeds $(SEEDS),) $(if $(PRESSURES),--pressures $(PRESSURES),) $(if $(INERTIAL),--inertial-number $(INERTIAL),) $(JOBSFLAG)
+	$(PY) scripts/sand_coarse_graining.py --out $(SCG_OUT) $(if $(SCALES),--scales $(SCALES),) $(if $(SEEDS),--seeds $(SEEDS),) $(if $(PRESSURES),--pressures $(PRESSURES),) $(if $(INERTIAL),--inertial-number $(INERTIAL),) $(if $(THREADS),--threads-per-job $(THREADS),) $(JOBSFLAG)
 
 SSS_OUT := $(if $(filter results/,$(OUT)),results/sand-sensitivity$(if $(QUICKFLAG),-quick,),$(OUT))
 sand-sensitivity:

@@ -4,7 +4,8 @@
         [--scales 4 2] [--seeds 1 2 3 4 5] [--pressures 40 80 160] [--inertial-number 2.5e-3] [--jobs N]
 
 Parallel-gradation upscaling of the same card by each factor in ``--scales`` (every diameter x s, same box),
-``--seeds`` repeats per scale and pressure (a new specimen per seed). Writes ``coarse_graining.json``:
+``--seeds`` repeats per scale and pressure (a new specimen per seed; the series of the scales and seeds run side by
+side, one job each, ``--jobs`` at a time). Writes ``coarse_graining.json``:
 
 - per scale: D_specimen / D_max (specimen height 24 mm and box length 60 mm over the largest diameter), the
   mean and spread (standard deviation over the seeds) of peak and residual shear stress and of the final
@@ -56,28 +57,46 @@ def main(argv=None):
     ap.add_argument("--pressures", type=float, nargs="+", default=[40.0, 80.0, 160.0])
     ap.add_argument("--inertial-number", type=float, default=None)
     ap.add_argument("--jobs", type=int, default=None)
+    ap.add_argument("--threads-per-job", type=int, default=1,
+                    help="OpenMP threads of each test (default 1; the series then run --jobs / threads at a time)")
     ap.add_argument("--report-only", action="store_true", help="only collect the runs already in --out")
     a = ap.parse_args(argv)
     card = load_card(a.material)
     runs = {}
+    series = []  # (scale, seed, directory, specs): one series per scale and seed (one specimen, its pressures)
     for s in a.scales:
         for seed in a.seeds:
             d = os.path.join(a.out, f"x{s:g}", f"seed{seed}")
-            if not a.report_only:
-                sets = {"upscale": s}
-                if a.inertial_number:
-                    sets["inertial_number"] = a.inertial_number
-                base = build_specs("sand-shear", a.material, sets, seed=seed)
-                specs = [sp for sp in base if sp.params["normal_stress_kpa"] in a.pressures]
-                specs = [type(sp)(experiment=sp.experiment, material=sp.material, params=sp.params, seed=seed)
-                         for sp in specs]
-                run_series(specs, d, jobs=a.jobs, log=print)
-            for h5 in glob.glob(os.path.join(d, "*.h5")):
-                try:
-                    r = read_run(h5)
-                except Exception:
-                    continue
-                runs.setdefault(s, []).append(r)
+            sets = {"upscale": s}
+            if a.inertial_number:
+                sets["inertial_number"] = a.inertial_number
+            base = build_specs("sand-shear", a.material, sets, seed=seed)
+            specs = [sp for sp in base if sp.params["normal_stress_kpa"] in a.pressures]
+            specs = [type(sp)(experiment=sp.experiment, material=sp.material, params=sp.params, seed=seed)
+                     for sp in specs]
+            series.append((s, seed, d, specs))
+    if not a.report_only:
+        # the series run side by side, one job each (a series' tests share its specimen, prepared once), at
+        # most --jobs at a time (default: the cores)
+        from concurrent.futures import ThreadPoolExecutor
+        from yade_lab.executors import LocalExecutor
+        if a.threads_per_job < 1:
+            ap.error("--threads-per-job must be >= 1")
+        jobs = max(1, a.jobs or (os.cpu_count() or 1) // a.threads_per_job)
+        per_series = max(1, jobs // len(series))  # fewer series than jobs: their pressures in parallel
+        with ThreadPoolExecutor(max_workers=max(1, jobs // per_series)) as pool:
+            futures = [pool.submit(run_series, specs, d, log=print,
+                                   executor=LocalExecutor(jobs=per_series, threads_per_job=a.threads_per_job))
+                       for _, _, d, specs in series]
+            for f in futures:
+                f.result()
+    for s, seed, d, _ in series:
+        for h5 in glob.glob(os.path.join(d, "*.h5")):
+            try:
+                r = read_run(h5)
+            except Exception:
+                continue
+            runs.setdefault(s, []).append(r)
     params = validate_params(exp.PARAMS, {})
     out = {"material": a.material, "scales": {}, "cost_table": {}, "paper_table4": exp.PAPER["table4"]}
     grid = np.linspace(0.0, params["shear_displacement_mm"], 81)

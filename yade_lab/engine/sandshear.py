@@ -786,6 +786,21 @@ def bare_shear_throughput(card, params, seed, cache_dir, steps) -> dict:
 _LAST = None
 
 
+def _bare_loop(steps, loop) -> float:
+    """Wall time (s) of ``steps`` steps as YADE's ``O.run(steps, True)`` (loop "run") or ``O.step()`` in a Python
+    loop ("step", the lab's stepping without the lab)."""
+    O = load_yade().O
+    if loop not in ("run", "step"):
+        raise ValueError(f"loop must be 'run' or 'step', got {loop!r}")
+    t0 = time.perf_counter()
+    if loop == "run":
+        O.run(int(steps), True)
+    else:
+        for _ in range(int(steps)):
+            O.step()
+    return time.perf_counter() - t0
+
+
 def bare_continuation_throughput(steps, loop="run") -> dict:
     """Particle-steps/s of a bare loop continuing, in this process, the scene the last ``run_sand_shear`` left
     (same packing, contacts, engines, time stepper, in memory: not reloaded), the lower half moving at the
@@ -799,15 +814,7 @@ def bare_continuation_throughput(steps, loop="run") -> dict:
     box, v = _LAST
     box.set_lower_velocity(v)
     box.set_top_velocity(0.0)
-    t0 = time.perf_counter()
-    if loop == "run":
-        O.run(int(steps), True)
-    elif loop == "step":
-        for _ in range(int(steps)):
-            O.step()
-    else:
-        raise ValueError(f"loop must be 'run' or 'step', got {loop!r}")
-    wall = time.perf_counter() - t0
+    wall = _bare_loop(steps, loop)
     box.set_lower_velocity(0.0)
     n = len(box.sphere_ids)
     return {"particles": n, "steps": int(steps), "wall_time_s": wall, "particle_steps_per_s": n * steps / wall,
@@ -822,14 +829,6 @@ def bare_throughput_from_state(path, steps, loop="run") -> dict:
     O = Y.O
     O.load(path)
     n = sum(1 for b in O.bodies if isinstance(b.shape, Y.Sphere))
-    t0 = time.perf_counter()
-    if loop == "run":
-        O.run(int(steps), True)
-    elif loop == "step":
-        for _ in range(int(steps)):
-            O.step()
-    else:
-        raise ValueError(f"loop must be 'run' or 'step', got {loop!r}")
-    wall = time.perf_counter() - t0
+    wall = _bare_loop(steps, loop)
     return {"particles": n, "steps": int(steps), "wall_time_s": wall, "particle_steps_per_s": n * steps / wall,
             "contacts": int(O.interactions.countReal())}
