@@ -757,32 +757,6 @@ def _checks(series, params, conv, escaped) -> dict:
     return out
 
 
-def bare_shear_throughput(card, params, seed, cache_dir, steps) -> dict:
-    """Particle-steps/s of a bare YADE ``O.run`` on the same confined specimen, engines and lower-box motion
-    (no servo, no records): the reference of the lab's shear throughput (yade_lab.bench)."""
-    Y = load_yade()
-    O = Y.O
-    centres, radii, prep = prepare(card, params, seed, cache_dir)
-    rho = card["density"]
-    d50 = _d50(2 * radii)
-    box = SandBox(card, params, card["young_modulus"], card["friction"], prep["surface_height_m"], float(2 * radii.max()))
-    box.add_spheres(centres, radii)
-    dt_rayleigh = rayleigh_timestep(float(radii.min()), rho, card["young_modulus"], card["poisson_ratio"])
-    mur = card.get("rolling_resistance", 0.0)
-    box.engines(params["timestep_safety"] * dt_rayleigh, card["damping"], GRAVITY,
-                rolling=(1e-6, 0.5 * mur) if mur > 0 else None)
-    if _stepper(params, dt_rayleigh):
-        box.add_stepper(*_stepper(params, dt_rayleigh))
-    O.run(200, True)  # contacts exist
-    v, _ = shear_velocity(params, d50, rho)
-    box.set_lower_velocity(v)
-    t0 = time.perf_counter()
-    O.run(int(steps), True)
-    wall = time.perf_counter() - t0
-    return {"particles": len(box.sphere_ids), "steps": int(steps), "wall_time_s": wall,
-            "particle_steps_per_s": len(box.sphere_ids) * steps / wall}
-
-
 _LAST = None
 
 
