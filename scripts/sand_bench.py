@@ -27,6 +27,8 @@ import sys
 import tempfile
 import time
 
+import numpy as np
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
@@ -35,13 +37,13 @@ sys.path.insert(0, ROOT)
 TARGETS_S = {2.0: 600.0, 1.0: 7200.0}
 
 
-def bare_from_state(state, steps, threads, loop):
+def bare_from_state(state, steps, threads):
+    """YADE's O.run from the saved scene, reloaded in a fresh process with ``threads`` OpenMP threads."""
     code = ("import json,sys\nfrom yade_lab.engine.sandshear import bare_throughput_from_state\n"
-            "print('BARE'+json.dumps(bare_throughput_from_state(sys.argv[1], int(sys.argv[2]), sys.argv[3])))\n")
+            "print('BARE'+json.dumps(bare_throughput_from_state(sys.argv[1], int(sys.argv[2]))))\n")
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), PYTHONPATH=ROOT)
     from yade_lab.runner import PYTHON
-    out = subprocess.run([PYTHON, "-c", code, state, str(steps), loop], capture_output=True, text=True, env=env,
-                         cwd=ROOT)
+    out = subprocess.run([PYTHON, "-c", code, state, str(steps)], capture_output=True, text=True, env=env, cwd=ROOT)
     for line in out.stdout.splitlines():
         if line.startswith("BARE"):
             return json.loads(line[4:])
@@ -67,14 +69,13 @@ def run_scale(scale, pressure, work, threads, bare_steps, log=None):
     # like for like: the lab's wall time over its last n_bare shear steps (records carry the step and the
     # elapsed wall time; linear interpolation) against bare loops continuing the same scene in memory
     from yade_lab.engine.sandshear import bare_continuation_throughput
-    import numpy as np
     bares = {loop: bare_continuation_throughput(n_bare, loop) for loop in ("step", "run")}
     bare = max(bares.values(), key=lambda b: b["particle_steps_per_s"])  # the faster bare loop is the reference
     step, wall_s = np.asarray(res.series["step"]), np.asarray(res.series["elapsed_wall_time"])
     lab_last = p["particles"] * n_bare / float(wall_s[-1] - np.interp(step[-1] - n_bare, step, wall_s))
     # the former reference, kept for comparison: a bare O.run from the scene saved at the start of the shear
     # and reloaded in a fresh process (a reloaded scene steps slower here: see docs/sand.md)
-    reloaded = bare_from_state(state, n_bare, threads, "run")
+    reloaded = bare_from_state(state, n_bare, threads)
     os.remove(state)
     q = res.checks["quasi_static"]
     row = {"upscale": scale, "particles": p["particles"], "contacts_end": p["contacts_end"], "wall_time_s": wall,

@@ -180,24 +180,15 @@ def test_stiffness_time_step_is_larger_and_sees_every_stiffness(dense_and_loose)
         assert ts["shear_mean_s"] > 1.2 * 0.3 * ts["rayleigh_s"], (name, ts)
         assert r["info"]["rolling"]["refreshes"] >= 2
     # the loose run's final scene is still loaded: per-body critical steps sqrt(2 m / K) with K the largest
-    # diagonal term of the translational and of the rotational stiffness (k_s R^2 + k_r) of its contacts
-    n = len(O.bodies)
-    kt = np.zeros((n, 3))
-    kr = np.zeros((n, 3))
+    # diagonal term of the translational and of the rotational stiffness (k_s R^2 + k_r) of its contacts,
+    # computed in Python from every contact's kn, ks and kr (YADE's stepper does it in C++)
+    from yade_lab.engine.sandshear import per_body_critical_steps
     for i in O.interactions:
-        if not i.isReal or i.phys.normalForce.norm() == 0:
-            continue
-        nn = np.array(i.geom.normal) ** 2
-        kn, ks, krol = i.phys.kn, i.phys.ks, i.phys.kr
-        assert krol > 0
-        for b, R in ((i.id1, i.geom.refR1), (i.id2, i.geom.refR2)):
-            kt[b] += nn * (kn - ks) + ks
-            kr[b] += np.array([nn[1] + nn[2], nn[0] + nn[2], nn[0] + nn[1]]) * ks * R * R + krol
-    crit = []
-    for b in O.bodies:
-        if b.dynamic and kt[b.id].max() > 0:
-            crit.append(min(math.sqrt(2 * b.state.mass / kt[b.id].max()),
-                            math.sqrt(2 * b.state.inertia[0] / kr[b.id].max())))
+        if i.isReal and i.phys.normalForce.norm() > 0:
+            assert i.phys.kr > 0
+    steps = per_body_critical_steps()
+    both = np.minimum(steps["translation"], steps["rotation"])
+    crit = both[np.isfinite(both)]
     # the step of the last update (<= 50 steps ago, contacts change little) within 5 %
     assert O.dt <= 0.7 * min(crit) * 1.05, (O.dt, min(crit))
     assert O.dt >= 0.7 * min(crit) * 0.8, (O.dt, min(crit))
@@ -220,7 +211,7 @@ def test_rolling_stiffness_is_ai_type_c_on_every_contact(dense_and_loose):
         radius_by_id = rad
         ip2 = O.engines[2].physDispatcher.functors[0]
 
-    krot = sandshear._refresh_rolling(Box, 0.4)
+    krot, _ = sandshear._refresh_rolling(Box, 0.4)
     seen = []
     for i in O.interactions:
         if not i.isReal:

@@ -69,6 +69,7 @@ from ..spec import canonical_json
 
 GRAVITY = 9.81
 PREP_VERSION = 1
+_LAST = None  # (box, shear velocity) of the last run_sand_shear: bare_continuation_throughput continues it
 
 
 # ---- geometry and sizes (no YADE) --------------------------------------------------------------------
@@ -180,12 +181,11 @@ class SandBox:
         krot, eta = rolling if rolling else (0.0, 0.0)
         self.ip2 = Y.Ip2_FrictMat_FrictMat_MindlinPhys(krot=krot, ktwist=0.0, eta=eta, label="ip2")
         self.law = Y.Law2_ScGeom_MindlinPhys_Mindlin(includeMoment=rolling is not None, label="law")
-        engines = [Y.ForceResetter(),
-                   Y.InsertionSortCollider([Y.Bo1_Sphere_Aabb(), Y.Bo1_Box_Aabb()], label="collider"),
-                   Y.InteractionLoop([Y.Ig2_Sphere_Sphere_ScGeom(), Y.Ig2_Box_Sphere_ScGeom()], [self.ip2],
-                                     [self.law])]
-        engines.append(Y.NewtonIntegrator(damping=damping, gravity=Y.Vector3(0, 0, -gravity), label="newton"))
-        O.engines = engines
+        O.engines = [Y.ForceResetter(),
+                     Y.InsertionSortCollider([Y.Bo1_Sphere_Aabb(), Y.Bo1_Box_Aabb()], label="collider"),
+                     Y.InteractionLoop([Y.Ig2_Sphere_Sphere_ScGeom(), Y.Ig2_Box_Sphere_ScGeom()], [self.ip2],
+                                       [self.law]),
+                     Y.NewtonIntegrator(damping=damping, gravity=Y.Vector3(0, 0, -gravity), label="newton")]
         O.dt = dt
 
     def add_stepper(self, safety, interval, max_dt):
@@ -470,12 +470,13 @@ def _stepper(params, dt_rayleigh):
 NEW_CONTACT_KR_QUANTILE = 5.0
 
 
-def _refresh_rolling(box, mur) -> float:
+def _refresh_rolling(box, mur) -> tuple[float, np.ndarray]:
     """Ai et al.'s type-C rolling stiffness on every contact, from its current normal tangent stiffness:
     kr = 2.25 kn mu_r^2 R*^2 (N m/rad), and the plastic limit maxBendPl = mu_r R* (m; |M| <= mu_r R* |Fn|),
     R* = R1 R2 / (R1 + R2) (a wall contact: R* = R). Contacts formed before the next refresh get YADE's
     constant ``krot`` (set here to the NEW_CONTACT_KR_QUANTILE-th percentile of the values just set: low enough
-    not to limit the time step on a small sphere) and maxBendPl = eta Rmean. Returns that constant."""
+    not to limit the time step on a small sphere) and maxBendPl = eta Rmean. Returns that constant and the
+    values set."""
     Y = load_yade()
     O = Y.O
     rad = box.radius_by_id
@@ -494,7 +495,45 @@ def _refresh_rolling(box, mur) -> float:
         krs.append(k)
     krot = float(np.percentile(krs, NEW_CONTACT_KR_QUANTILE)) if krs else 0.0
     box.ip2.krot = krot
-    return krot
+    return krot, np.asarray(krs)
+
+
+def per_body_critical_steps(mu_r=None) -> dict:
+    """Critical time step (s) of every dynamic sphere of the current scene, by the estimate YADE's
+    GlobalStiffnessTimeStepper uses: sqrt(2 m / K_t) and sqrt(2 I / K_r), with K_t the largest diagonal term of
+    the translational stiffness of its loaded contacts (kn, ks) and K_r that of the rotational one (ks R^2 plus
+    the rolling stiffness: each contact's own kr, or Ai's type C 2.25 kn mu_r^2 R*^2 when ``mu_r`` is given).
+    Returns numpy arrays by sphere: ids, radius, translation, rotation, contacts, wall_contacts."""
+    Y = load_yade()
+    O = Y.O
+    n = len(O.bodies)
+    rad = np.array([b.shape.radius if isinstance(b.shape, Y.Sphere) else 0.0 for b in O.bodies])
+    kt, kr = np.zeros((n, 3)), np.zeros((n, 3))
+    nc, nwall = np.zeros(n), np.zeros(n)
+    for i in O.interactions:
+        if not i.isReal or i.phys.normalForce.norm() == 0:
+            continue
+        nn = np.array(i.geom.normal) ** 2
+        kn, ks = i.phys.kn, i.phys.ks
+        ra, rb = rad[i.id1], rad[i.id2]
+        if mu_r is None:
+            k_roll = i.phys.kr
+        else:
+            rs = rb if ra == 0 else ra if rb == 0 else ra * rb / (ra + rb)
+            k_roll = 2.25 * kn * mu_r ** 2 * rs ** 2
+        for b, R in ((i.id1, i.geom.refR1), (i.id2, i.geom.refR2)):
+            kt[b] += nn * (kn - ks) + ks
+            kr[b] += np.array([nn[1] + nn[2], nn[0] + nn[2], nn[0] + nn[1]]) * ks * R * R + k_roll
+            nc[b] += 1
+            nwall[b] += (ra == 0 or rb == 0)
+    ids = np.array([b.id for b in O.bodies if b.dynamic and isinstance(b.shape, Y.Sphere)], dtype=int)
+    m = np.array([O.bodies[int(b)].state.mass for b in ids])
+    inertia = np.array([O.bodies[int(b)].state.inertia[0] for b in ids])
+    with np.errstate(divide="ignore"):
+        trans = np.sqrt(2 * m / kt[ids].max(1))
+        rot = np.sqrt(2 * inertia / kr[ids].max(1))
+    return {"ids": ids, "radius": rad[ids], "translation": trans, "rotation": rot, "contacts": nc[ids],
+            "wall_contacts": nwall[ids]}
 
 
 def _switch_to_shear_contacts(box, card, params):
@@ -517,9 +556,9 @@ def _switch_to_shear_contacts(box, card, params):
     box.law.includeMoment = mur > 0
     summary = {"kr_median": 0.0, "kr_p5": 0.0, "krot_new": 0.0}
     if mur > 0:
-        krot = _refresh_rolling(box, mur)
-        krs = [i.phys.kr for i in O.interactions if i.isReal]
-        summary = {"kr_median": float(np.median(krs)), "kr_p5": float(np.percentile(krs, 5.0)), "krot_new": krot}
+        krot, krs = _refresh_rolling(box, mur)
+        if len(krs):
+            summary = {"kr_median": float(np.median(krs)), "kr_p5": float(np.percentile(krs, 5.0)), "krot_new": krot}
     return summary, eta
 
 
@@ -757,9 +796,6 @@ def _checks(series, params, conv, escaped) -> dict:
     return out
 
 
-_LAST = None
-
-
 def _bare_loop(steps, loop) -> float:
     """Wall time (s) of ``steps`` steps as YADE's ``O.run(steps, True)`` (loop "run") or ``O.step()`` in a Python
     loop ("step", the lab's stepping without the lab)."""
@@ -795,14 +831,15 @@ def bare_continuation_throughput(steps, loop="run") -> dict:
             "contacts": int(O.interactions.countReal()), "loop": loop}
 
 
-def bare_throughput_from_state(path, steps, loop="run") -> dict:
-    """Particle-steps/s of a bare loop from a scene saved at the start of the lab's shear stage (same packing,
-    contacts, engines and lower-box velocity; no servo, no sampling): ``loop`` "run" is YADE's own
-    ``O.run(steps, True)``, "step" ``O.step()`` called ``steps`` times (the lab's stepping, without the lab)."""
+def bare_throughput_from_state(path, steps) -> dict:
+    """Particle-steps/s of YADE's ``O.run(steps, True)`` from a scene saved at the start of the lab's shear stage
+    and reloaded (same packing, contacts, engines and lower-box velocity; no servo, no sampling). A reloaded
+    scene steps slower than the one in memory (docs/sand.md): the bench's reference is
+    ``bare_continuation_throughput``."""
     Y = load_yade()
     O = Y.O
     O.load(path)
     n = sum(1 for b in O.bodies if isinstance(b.shape, Y.Sphere))
-    wall = _bare_loop(steps, loop)
+    wall = _bare_loop(steps, "run")
     return {"particles": n, "steps": int(steps), "wall_time_s": wall, "particle_steps_per_s": n * steps / wall,
             "contacts": int(O.interactions.countReal())}

@@ -91,7 +91,8 @@ PARAMS = {
                                       minimum=1, maximum=100000, kind="int"),
     "rolling_refresh_steps": Param(200, "-", "interval between two refreshes of the per-contact rolling "
                                              "stiffness and plastic limit in shear, in steps of the confinement's "
-                                             "time step (servo_chunk is counted the same way)", minimum=1, maximum=10 ** 9, kind="int"),
+                                             "time step (servo_chunk is counted the same way)",
+                                   minimum=1, maximum=10 ** 9, kind="int"),
     "prepare_damping": Param(0.3, "-", "local damping during generation and confinement (shear: the card's)",
                              minimum=0.0, maximum=0.99),
     "e_max": Param(0.74, "-", "maximum void ratio of the sand (laboratory)", minimum=0.0),
