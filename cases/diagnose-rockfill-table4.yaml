@@ -29,3 +29,6 @@ diagnosis:
   # session 6's stored points (docs/diagnosis.md, session 8): rolling_resistance named, gap 0.226 -> 0.084,
   # strengths 44 / 61 / 76 kPa against 61 / 70 / 88. Without it: null.
   recalibration_replicates: 3
+  # the recalibrations with an effect minimise the diagnosis' own raw gap (the three strengths and the strength
+  # line's slope and intercept, each region weighing the same), not the case's objective (the strengths alone)
+  recalibration_objective: gap

@@ -315,6 +315,7 @@ def test_mean_curve_of_repeated_specimens():
     ({"probe": {"friction": 0.3}}, "diagnosis.probe"),
     ({"max_noise_ratio": 0}, "diagnosis.max_noise_ratio"),
     ({"recalibration_replicates": 0}, "diagnosis.recalibration_replicates"),
+    ({"recalibration_objective": "excess"}, "diagnosis.recalibration_objective"),
 ])
 def test_bad_diagnosis_options(tmp_path, opts, key):
     path = _case(tmp_path, {}, {}, diagnosis=opts)
@@ -453,6 +454,63 @@ def test_workflow_unexplained_is_null(tmp_path):
     assert doc["gap_after"] == doc["gap_before"]
     assert "none" in doc["explanation"].lower() or "no candidate" in doc["explanation"].lower()
     assert all(c["status"] != "accepted" for c in doc["candidates"])
+
+
+def test_gap_evaluator_objective_is_the_raw_gap(tmp_path):
+    """The recalibration objective 'gap': J of the calibration equals the diagnosis' raw gap of the same runs,
+    every region weighing the same (here five regions of a drained series, with 3 to 4 features each)."""
+    from yade_lab.diagnosis.workflow import block_features, gap_evaluator
+    path = _case(tmp_path, {"friction": 0.3}, {"friction": 0.15})
+    case, _, _ = load_diagnosis_case(path)
+    sims = AnalyticModel(case, None).simulate_many([{"friction": 0.2}])[0]
+    ev = gap_evaluator(case)(case.measured, sims)
+    feats = block_features(case, sims)
+    assert ev.value == pytest.approx(rg.gap(feats)["overall"], rel=1e-12)
+    assert ev.value > 0.05
+    assert sum(ev.weights) == pytest.approx(1.0)
+    assert len(set(f.region for f in feats)) >= 4
+
+
+def _sparse_case(tmp_path, diagnosis):
+    rock = load_card(os.path.join(ROOT, "materials", "rockfill-seed000-table3.yaml"))
+    truth = rock.with_values(friction=1.0, rolling_resistance=0.25).to_dict()
+    files = []
+    for sn in (50.0, 75.0, 100.0):
+        c = analytic_shear(truth, sn, seed=11)
+        p = tmp_path / f"s{int(sn)}.csv"
+        write_curve(p, Curve("direct_shear", {"normal_stress_kpa": sn},
+                             {"shear_strain": c.columns["shear_strain"][-1:],
+                              "shear_stress_kpa": c.columns["shear_stress_kpa"][-1:]}))
+        files.append(p.name)
+    from yade_lab.cards import dump_card
+    dump_card(rock.with_values(friction=0.5, rolling_resistance=0.0), tmp_path / "start.yaml")
+    raw = {"experiment": "rockfill-shear", "material": "start.yaml", "measured": files, "quick": True, "seed": 1,
+           "parameters": {"stiffness": {"bounds": [5e4, 1e6], "scale": "log"}, "friction": [0.05, 1.0]},
+           "diagnosis": diagnosis}
+    (tmp_path / "case.yaml").write_text(yaml.safe_dump(raw))
+    return str(tmp_path / "case.yaml")
+
+
+def test_recalibration_minimising_the_gap(tmp_path):
+    """recalibration_objective 'gap': the recalibration with the effect minimises the raw gap (its J is the
+    raw gap of its answer at the main packing), and still names and recovers the hidden rolling resistance."""
+    path = _sparse_case(tmp_path, {"budget_existing": 12, "budget_effect": 14, "recalibration_objective": "gap"})
+    res = diagnose(path, str(tmp_path / "out"), log=lambda *_: None, model_factory=AnalyticModel)
+    doc = res["json"]
+    assert doc["missing_effect"] == "rolling_resistance", doc["candidates"]
+    st = res["stages"]["calibrate_rolling_resistance"]
+    assert st["objective_kind"] == "gap"
+    with open(tmp_path / "out" / "3-calibrate-with-rolling_resistance" / "calibration.json") as fh:
+        cal = json.load(fh)
+    assert "raw gap" in cal["objective"]["definition"]
+    assert {f["name"].split(":")[0] for f in cal["features_after"]} == {"large_strain", "stress_dependence"}
+    assert doc["gap_after"] <= 0.3 * doc["gap_before"]
+    assert doc["added_parameters"]["rolling_resistance"] == pytest.approx(0.25, abs=0.05)
+    # the first stage (existing parameters) keeps the case's own objective (points and Mohr-Coulomb features)
+    with open(tmp_path / "out" / "1-calibrate-existing" / "calibration.json") as fh:
+        cal1 = json.load(fh)
+    assert "points" in {f["name"] for f in cal1["features_after"]}
+    assert "raw gap" not in cal1["objective"]["definition"]
 
 
 def test_workflow_sparse_end_strengths_name_rolling_resistance(tmp_path):

@@ -32,10 +32,12 @@ from .plots import plot_fit, plot_history
 
 def calibrate(case, out: str, store: str | None = None, jobs: int | None = None, budget: int | None = None,
               log=print, model=None, refine_model=None, design=None, design_radius: float | None = None,
-              restarts: int | None = None) -> dict:
+              restarts: int | None = None, evaluator=None) -> dict:
     """``design`` (list of parameter dicts) and ``design_radius`` shape the optimiser's start design
     (``optimize.start_design``; default: the start point and a Latin hypercube over the whole box);
-    ``restarts`` overrides the case's (``optimize``, step 5)."""
+    ``restarts`` overrides the case's (``optimize``, step 5). ``evaluator(measured, sims) ->
+    objective.Evaluation`` replaces the case's objective (``objective.evaluate`` with its weights):
+    the diagnosis minimises its own gap this way (``diagnosis.workflow.gap_evaluator``)."""
     t0 = time.perf_counter()
     os.makedirs(out, exist_ok=True)
     store = store or case.store or os.path.join(out, "points")
@@ -46,7 +48,10 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
 
     def evaluate_points(points, seeds=None):
         sims = model.simulate_many(points, seeds)
-        evs = [obj.evaluate(measured, s, case.weights, model.blocks) for s in sims]
+        if evaluator is not None:
+            evs = [evaluator(measured, s) for s in sims]
+        else:
+            evs = [obj.evaluate(measured, s, case.weights, model.blocks) for s in sims]
         return sims, evs
 
     reps = replicate_seeds(case)
@@ -160,7 +165,8 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
         "uncertainty_method": "Gauss-Newton curvature of the fitted response surfaces of the residuals at the "
                               "calibrated point, scaled by the seed-to-seed residual noise (sandwich covariance, "
                               "docs/calibration.md)",
-        "objective": {"definition": "weighted RMS of the normalised feature residuals (docs/calibration.md)",
+        "objective": {"definition": getattr(evaluator, "definition", None)
+                      or "weighted RMS of the normalised feature residuals (docs/calibration.md)",
                       "before": ev_before.value, "after": ev_after.value,
                       "after_mean_over_seeds": noise["objective_mean"],
                       "surrogate_after": sur.objective(best["u"])},

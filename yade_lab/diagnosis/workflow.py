@@ -65,6 +65,9 @@ Case file: the calibration's case format (``calibration/case.py``), plus an opti
       probe: {rolling_resistance: 0.1}               # probe values by card key (default: effects.py)
       recalibration_replicates: 1                    # packings per point of the recalibrations with an effect
                                                      # (> 1: the answer is the point with the smallest gap beyond noise)
+      recalibration_objective: calibration           # what those recalibrations minimise: 'calibration' (the
+                                                     # case's objective and weights) or 'gap' (the diagnosis' raw
+                                                     # gap, every response region weighing the same)
 
 Every simulation goes through ``calibration.model.LabModel`` into one store (``<OUT>/points``), so
 a repeated diagnosis reuses every run, and the counts in the report are the runs actually simulated.
@@ -104,7 +107,8 @@ DESIGN_RADIUS = 0.25
 
 OPTION_KEYS = ("budget_existing", "budget_effect", "budget_screen", "effects", "min_score", "min_reduction",
                "max_noise_ratio", "max_tries", "rank_within_noise", "probe", "screen", "signature_seeds",
-               "recalibration_replicates")
+               "recalibration_replicates", "recalibration_objective")
+RECALIBRATION_OBJECTIVES = ("calibration", "gap")
 
 
 # --- the case -------------------------------------------------------------------------------------
@@ -133,6 +137,9 @@ def load_diagnosis_case(path):
     if "signature_seeds" in opts and opts["signature_seeds"] not in ("all", "main"):
         raise LabInputError(path, "diagnosis.signature_seeds", "must be 'all' (the packing seed and the noise seeds) or "
                                                                "'main' (the packing seed only)")
+    if "recalibration_objective" in opts and opts["recalibration_objective"] not in RECALIBRATION_OBJECTIVES:
+        raise LabInputError(path, "diagnosis.recalibration_objective",
+                            f"must be one of {', '.join(RECALIBRATION_OBJECTIVES)}, got {opts['recalibration_objective']!r}")
     if "screen" in opts and not isinstance(opts["screen"], bool):
         raise LabInputError(path, "diagnosis.screen", "must be true or false")
     for k in ("budget_existing", "budget_effect", "budget_screen", "max_tries", "recalibration_replicates"):
@@ -225,6 +232,27 @@ def block_features(case, sims) -> list:
         feats += fs
         i += n
     return feats
+
+
+def gap_evaluator(case):
+    """The diagnosis' own measure as a calibration objective: ``evaluator(measured, sims)`` for
+    ``calibration.calibrate`` whose residuals are the region features' r_k and whose weights are the
+    gap's w_k (``regions.feature_weights``), so the calibration's J is the raw gap (sum w_k = 1) and the
+    optimiser fits every region the data support with the same weight, as the gap judges it. The
+    smooth raw residuals, not the excess ones: the excess is flat inside the noise band, where the
+    optimiser's response surfaces would see no gradient."""
+    from ..calibration.objective import Evaluation, Feature
+
+    def evaluator(measured, sims):
+        feats = block_features(case, sims)
+        w = rg.feature_weights(feats)
+        return Evaluation([Feature(name=f"{f.region}:{f.name}", condition=f.condition, measured=f.measured,
+                                   simulated=f.simulated, scale=f.reference, weight=float(wk), note=f.note)
+                           for f, wk in zip(feats, w)])
+
+    evaluator.definition = ("the diagnosis' raw gap: RMS over the response regions of the RMS normalised residual of "
+                            "their features, every region weighing the same (docs/diagnosis.md)")
+    return evaluator
 
 
 def _ok(sims) -> bool:
@@ -593,9 +621,11 @@ def _recalibrate_with(effect, cand, case, existing, theta1, measured, opts, stor
     model = counter.add((factory or RecordingModel)(case_e, store, jobs=jobs, log=log))
     log(f"[diagnose] adding {effect.name}: calibrating {', '.join(p.name for p in params)} together "
         f"(start {', '.join(f'{p.name}={p.start:.4g}' for p in params)}), budget {budget} points")
+    objective = str(opts.get("recalibration_objective", "calibration"))
     cal = calibrate(case_e, os.path.join(out, f"{stage}-{effect.name}"), store=store, jobs=jobs,
                     budget=budget, log=log, model=model, design=[unstepped], design_radius=DESIGN_RADIUS,
-                    restarts=0)  # a local recalibration around a trusted estimate
+                    restarts=0,  # a local recalibration around a trusted estimate
+                    evaluator=gap_evaluator(case_e) if objective == "gap" else None)
     theta = {k: v["calibrated"] for k, v in cal["parameters"].items()}
     chosen_by = "the calibration's answer (its objective)"
     if reps > 1 and sigma_ref is not None:
@@ -614,7 +644,8 @@ def _recalibrate_with(effect, cand, case, existing, theta1, measured, opts, stor
     added.update({k: v for k, v in effect.switch.items()})
     summary = {"effect": effect.name, "parameters": cal["parameters"], "objective": cal["objective"],
                "points": cal["evaluations"]["points"], "budget": budget, "stop_reason": cal["evaluations"]["stop_reason"],
-               "gap": g, "raw_gap": raw, "added_parameters": added, "chosen_by": chosen_by, "wall_time_s": round(time.perf_counter() - t0, 1),
+               "gap": g, "raw_gap": raw, "added_parameters": added, "chosen_by": chosen_by,
+               "objective_kind": objective, "wall_time_s": round(time.perf_counter() - t0, 1),
                "fixed_effect_parameters": {p.name: float(card_on[p.name]) for p in effect.parameters if not p.free}}
     log(f"[diagnose] with {effect.name}: gap {g['overall']:.4g} beyond noise (raw {raw['overall']:.4g}); "
         f"{', '.join(f'{k}={v:.4g}' for k, v in theta.items())}")
