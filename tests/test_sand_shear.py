@@ -225,6 +225,46 @@ def test_rolling_stiffness_is_ai_type_c_on_every_contact(dense_and_loose):
     assert krot == pytest.approx(np.percentile(seen, 5.0)) and Box.ip2.krot == krot
 
 
+@pytest.mark.yade
+def test_mass_scaling_lifts_the_time_step_of_the_few_fastest_spheres(dense_and_loose, tmp_path):
+    """mass_scaling_quantile 5: the spheres whose critical step is below the 5th percentile get heavier (mass and
+    inertia by one factor <= mass_scaling_max) and the shear steps faster; the rest keep their true mass, and the
+    same packing's shear stress stays close to the unscaled run's (paired)."""
+    from yade_lab.cards import load_card
+    from yade_lab.engine import load_yade
+    from yade_lab.engine.sandshear import run_sand_shear
+    from yade_lab.experiments import sand_shear as exp
+    from yade_lab.spec import validate_params
+    Y = load_yade()
+    O = Y.O
+    card = load_card(CARD)
+    p = validate_params(exp.PARAMS, dict(TINY, generation_friction=0.0, mass_scaling_quantile=5.0,
+                                         mass_scaling_max=4.0, mass_scaling_refresh=2))
+    base = dense_and_loose["dense"]
+    r = run_sand_shear(card, p, 5, cache_dir=str(tmp_path))
+    ms = r["info"]["mass_scaling"]
+    assert ms["rescales"] >= 2
+    for key in ("start", "last"):
+        assert 0.0 < ms[key]["scaled_fraction"] <= 0.08, ms
+        assert 1.0 < ms[key]["max_factor"] <= 4.0 + 1e-12, ms
+        assert ms[key]["added_mass_fraction"] < 0.02, ms
+    # the scene at the end: every sphere between its true mass and 4 times it, a few percent above
+    rho = card["density"]
+    f = np.array([b.state.mass / (rho * 4.0 / 3.0 * math.pi * b.shape.radius ** 3) for b in O.bodies
+                  if isinstance(b.shape, Y.Sphere) and b.dynamic])
+    i_ratio = np.array([b.state.inertia[0] / (0.4 * b.state.mass * b.shape.radius ** 2) for b in O.bodies
+                        if isinstance(b.shape, Y.Sphere) and b.dynamic])
+    assert f.min() == pytest.approx(1.0, rel=1e-9) and f.max() <= 4.0 * (1 + 1e-9)
+    assert 0.0 < np.mean(f > 1 + 1e-9) <= 0.08
+    assert np.allclose(i_ratio, 1.0, rtol=1e-9)   # inertia scaled with the mass
+    # faster: fewer shear steps for the same travel (the unscaled run is the dense one of the fixture)
+    assert r["info"]["stage_steps"]["shear"] < 0.95 * base["info"]["stage_steps"]["shear"], (
+        r["info"]["stage_steps"], base["info"]["stage_steps"])
+    peak, peak0 = float(np.max(r["series"]["shear_stress"])), float(np.max(base["series"]["shear_stress"]))
+    assert abs(peak / peak0 - 1.0) < 0.15, (peak, peak0)
+    assert r["checks"]["quasi_static"]["ok"] and r["checks"]["normal_stress_held"]["ok"]
+
+
 # ---- micromechanics post-processing on synthetic data (no YADE) -----------------------------------------
 def test_polar_distribution_and_shear_band_on_synthetic_data():
     from yade_lab.post.sand_micro import orientation_distribution, shear_band

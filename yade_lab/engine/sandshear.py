@@ -536,6 +536,34 @@ def per_body_critical_steps(mu_r=None) -> dict:
             "wall_contacts": nwall[ids]}
 
 
+def _scale_masses(box, true_mass, true_inertia, quantile, factor_max) -> dict:
+    """Selective mass scaling of the shear: every sphere whose critical step sqrt(2 m / K) (translation or
+    rotation, ``per_body_critical_steps`` with its true mass) lies below the ``quantile``-th percentile of all
+    loaded spheres' steps gets mass and rotational inertia times f = min(factor_max, (target / step)^2), so
+    that its step reaches the percentile; the others keep (or get back) their true mass. ``true_mass``,
+    ``true_inertia``: arrays by body id. Returns the summary of the factors set."""
+    Y = load_yade()
+    O = Y.O
+    st = per_body_critical_steps()
+    ids = st["ids"]
+    cur = np.array([O.bodies[int(b)].state.mass for b in ids]) / true_mass[ids]   # factors in place now
+    step = np.minimum(st["translation"], st["rotation"]) / np.sqrt(cur)          # at the true mass
+    loaded = np.isfinite(step)
+    if not loaded.any():
+        return {"target_step_s": None, "scaled_fraction": 0.0, "max_factor": 1.0, "added_mass_fraction": 0.0}
+    target = float(np.percentile(step[loaded], quantile))
+    f = np.ones(len(ids))
+    f[loaded] = np.clip((target / step[loaded]) ** 2, 1.0, factor_max)
+    for b, fb in zip(ids, f):
+        s = O.bodies[int(b)].state
+        s.mass = float(true_mass[b] * fb)
+        s.inertia = true_inertia[b] * float(fb)
+    m = true_mass[ids]
+    return {"target_step_s": target, "min_true_step_s": float(step[loaded].min()),
+            "scaled_fraction": float(np.mean(f > 1.0)), "max_factor": float(f.max()),
+            "added_mass_fraction": float(np.sum(m * (f - 1.0)) / np.sum(m))}
+
+
 def _switch_to_shear_contacts(box, card, params):
     """Card friction and rolling friction on every existing contact (and for new ones); returns the rolling
     stiffness summary {'kr_median', 'kr_p5', 'krot_new'} (N m/rad) and eta of YADE's Ip2."""
@@ -639,6 +667,17 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
     for e in O.engines:
         if isinstance(e, Y.NewtonIntegrator):
             e.damping = card["damping"]
+    mass_q = float(params["mass_scaling_quantile"])
+    mass_info = {"quantile_percent": mass_q, "factor_max": params["mass_scaling_max"], "rescales": 0}
+    if mass_q > 0:  # the true masses, kept to rescale from
+        true_mass = np.zeros(len(O.bodies))
+        true_inertia = [None] * len(O.bodies)
+        for b in box.sphere_ids:
+            true_mass[b] = O.bodies[b].state.mass
+            true_inertia[b] = Y.Vector3(O.bodies[b].state.inertia)
+        mass_info["start"] = _scale_masses(box, true_mass, true_inertia, mass_q, params["mass_scaling_max"])
+        mass_info["rescales"] = 1
+        mass_info["last"] = mass_info["start"]
     v, L = shear_velocity(params, d50, rho)
     v_max = max(v_max, v)  # the top plate must be able to follow a dilation as fast as the shear itself
     u_max = params["shear_displacement_mm"] * 1e-3
@@ -669,6 +708,7 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
     next_rec = 0.0
     next_refresh = O.time + refresh_time
     refreshes = 1 if mur > 0 else 0
+    ticks = 0
     A0 = geo["area"]
     while True:
         u = box.lower_x() - x0
@@ -704,9 +744,14 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
         box.set_top_velocity(vz)
         run_steps(n)
         check_finite("shear")
-        if mur > 0 and O.time >= next_refresh:
-            _refresh_rolling(box, mur)
-            refreshes += 1
+        if (mur > 0 or mass_q > 0) and O.time >= next_refresh:
+            if mur > 0:
+                _refresh_rolling(box, mur)
+                refreshes += 1
+            ticks += 1
+            if mass_q > 0 and ticks % int(params["mass_scaling_refresh"]) == 0:
+                mass_info["last"] = _scale_masses(box, true_mass, true_inertia, mass_q, params["mass_scaling_max"])
+                mass_info["rescales"] += 1
             next_refresh = O.time + refresh_time
     wall = time.perf_counter() - t0
     steps = {"generate": prep["steps"], "confine": conv["steps"] + conv["approach_steps"], "shear": O.iter - it0}
@@ -749,6 +794,7 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
                         rolling["krot_new"], "refreshes": refreshes, "eta_yade": eta, "mu_r": mur,
                         "rolling_damping_card": card.get("rolling_damping", 0.0),
                         "rolling_damping_modelled": False},
+            "mass_scaling": mass_info,
             "stage_steps": steps, "stage_wall_time_s": watch.stages,
             "shear_particle_steps_per_s": n_sph * steps["shear"] / max(wall, 1e-9)}
     if snapshot_base:

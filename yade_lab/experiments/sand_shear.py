@@ -93,6 +93,16 @@ PARAMS = {
                                              "stiffness and plastic limit in shear, in steps of the confinement's "
                                              "time step (servo_chunk is counted the same way)",
                                    minimum=1, maximum=10 ** 9, kind="int"),
+    "mass_scaling_quantile": Param(0.0, "%", "shear: the spheres whose critical time step (translation or "
+                                             "rotation, by YADE's stiffness estimate) lies below this percentile "
+                                             "of all spheres' steps are made heavier (mass and rotational inertia "
+                                             "by the same factor) to reach it; 0: no mass scaling",
+                                   minimum=0.0, maximum=50.0),
+    "mass_scaling_max": Param(4.0, "-", "largest mass factor of one sphere under mass_scaling_quantile",
+                              minimum=1.0, maximum=100.0),
+    "mass_scaling_refresh": Param(10, "-", "the mass factors are recomputed every this many rolling refreshes "
+                                           "(rolling_refresh_steps) from the contacts of the moment",
+                                  minimum=1, maximum=10 ** 6, kind="int"),
     "prepare_damping": Param(0.3, "-", "local damping during generation and confinement (shear: the card's)",
                              minimum=0.0, maximum=0.99),
     "e_max": Param(0.74, "-", "maximum void ratio of the sand (laboratory)", minimum=0.0),
