@@ -50,10 +50,10 @@ def bare_from_state(state, steps, threads):
     raise RuntimeError(out.stderr[-3000:])
 
 
-def run_scale(scale, pressure, work, threads, bare_steps, log=None):
+def run_scale(scale, pressure, work, threads, bare_steps, log=None, sets=None):
     from yade_lab.lab import build_specs
     from yade_lab.runner import run_spec
-    spec = build_specs("sand-shear", sets={"upscale": scale, "normal_stress_kpa": pressure})[0]
+    spec = build_specs("sand-shear", sets=dict(sets or {}, upscale=scale, normal_stress_kpa=pressure))[0]
     tag = f"x{scale:g}"
     state = os.path.join(work, f"{tag}-shear-start.yade")
     os.environ["YADE_LAB_SAND_SAVE_SHEAR_START"] = state
@@ -89,7 +89,8 @@ def run_scale(scale, pressure, work, threads, bare_steps, log=None):
            "lab_over_bare_note": "lab over its last bare_steps shear steps / the faster bare loop (YADE's O.run or "
                                  "O.step() in a Python loop) continuing the same scene in memory for as many steps",
            "quasi_static": q, "all_checks_ok": all(c.get("ok", True) for c in res.checks.values()),
-           "summary": res.summary, "inertial_number": spec.params["inertial_number"]}
+           "summary": res.summary, "inertial_number": spec.params["inertial_number"], "sets": dict(sets or {}),
+           "mass_scaling": p.get("mass_scaling")}
     if scale in TARGETS_S:
         row["target_wall_time_s"] = TARGETS_S[scale]
         row["target_met"] = bool(wall <= TARGETS_S[scale] and q["ok"])
@@ -103,6 +104,8 @@ def main(argv=None):
     ap.add_argument("--pressure", type=float, default=160.0, help="normal stress (kPa)")
     ap.add_argument("--threads", type=int, default=int(os.environ.get("OMP_NUM_THREADS", "1")))
     ap.add_argument("--bare-steps", type=int, default=4000)
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="test parameters besides the defaults (e.g. mass_scaling_quantile=2), validated before any run")
     a = ap.parse_args(argv)
     if a.threads < 1:
         ap.error("--threads must be >= 1")
@@ -116,13 +119,19 @@ def main(argv=None):
     from yade_lab.experiments import sand_shear as exp
     sys.path.insert(0, HERE)
     from sand_coarse_graining import particles_at
+    from yade_lab.lab import parse_sets
+    sets = parse_sets(a.set, "--set")
+    for k in ("upscale", "normal_stress_kpa"):
+        if k in sets:
+            ap.error(f"--set {k}: given by --scales / --pressure")
+    validate_params(exp.PARAMS, sets)  # bad names or values fail here, before any simulation
     work = tempfile.mkdtemp(prefix="bench-sand-")
     out = {"command": "scripts/sand_bench.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-           "threads": a.threads, "normal_stress_kpa": a.pressure, "runs": {}}
+           "threads": a.threads, "normal_stress_kpa": a.pressure, "sets": sets, "runs": {}}
     for s in sorted(a.scales, reverse=True):
         print(f"[sand-bench] x{s:g} at {a.pressure:g} kPa, {a.threads} thread(s)", flush=True)
         out["runs"][f"x{s:g}"] = row = run_scale(s, a.pressure, work, a.threads, a.bare_steps,
-                                                 log=lambda m: print(m, flush=True))
+                                                 log=lambda m: print(m, flush=True), sets=sets)
         print(f"[sand-bench] x{s:g}: {row['particles']} spheres, {row['wall_time_s']:.1f} s, lab/bare "
               f"{row['lab_over_bare']:.3f}, checks ok {row['all_checks_ok']}", flush=True)
     finest = out["runs"][f"x{min(a.scales):g}"]
