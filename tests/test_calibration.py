@@ -365,16 +365,25 @@ def test_parameter_covariance_of_a_linear_model():
 # --- sensitivity ------------------------------------------------------------------------------------------
 
 def test_morris_of_a_known_function():
-    trajs = morris_design(3, trajectories=6, levels=4, seed=3)
-    vals = [np.column_stack([2 * t[0][:, 0] + t[0][:, 1] ** 2, np.zeros(len(t[0]))]) for t in trajs]
-    idx = morris_indices(trajs, vals)
-    assert idx["mu_star"][0, 0] == pytest.approx(2.0)
+    """SALib's Morris on y = 2 u0 + u1^2 (u2 inert): mu* of u0 exactly 2 with no spread, u2 exactly 0, u1
+    non-linear (sigma > 0, mu* between the smallest and largest slope 2 u1 + Delta over the grid)."""
+    X = morris_design(3, trajectories=6, levels=4, seed=3)
+    assert X.shape == (6 * 4, 3) and X.min() >= 0 and X.max() <= 1
+    assert set(np.round(X.ravel(), 12)) <= {0.0, round(1 / 3, 12), round(2 / 3, 12), 1.0}
+    for t in range(6):   # each trajectory moves every parameter once, by the jump 2/3
+        steps = np.diff(X[4 * t:4 * t + 4], axis=0)
+        assert (np.count_nonzero(np.abs(steps) > 1e-12, axis=1) == 1).all()
+        assert np.allclose(np.abs(steps).sum(axis=0), 2 / 3)
+    Y = np.column_stack([2 * X[:, 0] + X[:, 1] ** 2, np.zeros(len(X))])
+    idx = morris_indices(X, Y, levels=4, seed=3)
+    assert idx["mu_star"][0, 0] == pytest.approx(2.0) and idx["mu"][0, 0] == pytest.approx(2.0)
     assert idx["sigma"][0, 0] == pytest.approx(0.0, abs=1e-12)
-    assert idx["mu_star"][2, 0] == pytest.approx(0.0)
+    assert idx["mu_star"][2, 0] == pytest.approx(0.0, abs=1e-12)
     assert idx["sigma"][1, 0] > 0  # non-linear in u1
-    for pts, order, steps in trajs:
-        assert pts.min() >= 0 and pts.max() <= 1
-        assert sorted(order.tolist()) == [0, 1, 2]
+    assert 2 / 3 - 1e-9 <= idx["mu_star"][1, 0] <= 4 / 3 + 1e-9
+    assert np.all(idx["mu_star"][:, 1] == 0)
+    Y[0, 0] = np.nan      # a failed point: that quantity's indices are NaN, the others are kept
+    assert np.isnan(morris_indices(X, Y, levels=4, seed=3)["mu"][0, 0])
 
 
 def test_oat_design_moves_one_parameter_at_a_time():

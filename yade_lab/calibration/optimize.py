@@ -1,9 +1,10 @@
 """An optimiser for noisy, expensive least-squares objectives: response surfaces in a trust region.
 
-Why not a library: SALib and GrainLearning would pull a second numpy from PyPI (pip's dry run
-wants numpy 2.x), which YADE cannot share, and scipy's optimisers assume a smooth, cheap function:
-a finite-difference gradient of a DEM objective measures its noise. So this module follows the
-response-surface methodology of DEM calibration, built on scipy and numpy:
+Why not a library optimiser: scipy's optimisers assume a smooth, cheap function (a finite-difference
+gradient of a DEM objective measures its noise), and GrainLearning's iterative Bayesian filter spends
+tens of samples per iteration, more than the lab's budgets of 12-40 points (the sensitivity's Morris
+screening does use SALib, installed without its dependencies: ``yade_lab/thirdparty.py``). So this
+module follows the response-surface methodology of DEM calibration, built on scipy and numpy:
 
 1. **Design.** The starting point and a Latin hypercube (``scipy.stats.qmc.LatinHypercube``,
    seeded) of ``initial_points - 1`` points over the whole parameter box, in unit coordinates

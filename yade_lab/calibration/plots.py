@@ -116,9 +116,16 @@ def plot_morris(table: list, path: str, features: list) -> str:
     for i, f in enumerate(features):
         ax = axes[0][i]
         for j, row in enumerate(r for r in table if r["feature"] == f):
+            if row["mu_star"] is None or row["sigma"] is None:  # every point of this feature failed
+                continue
+            if row.get("mu_star_conf") is not None:
+                ax.errorbar(row["mu_star"], row["sigma"], xerr=row["mu_star_conf"], fmt="o", color=f"C{j}",
+                            capsize=3)
+                ax.annotate(row["parameter"], (row["mu_star"], row["sigma"]), fontsize=8)
+                continue
             ax.plot(row["mu_star"], row["sigma"], "o", color=f"C{j}")
             ax.annotate(row["parameter"], (row["mu_star"], row["sigma"]), fontsize=8)
-        ax.set_xlabel("mu* (mean |elementary effect|)")
+        ax.set_xlabel("mu* (mean |elementary effect|, bars: 95 % bootstrap)")
         ax.set_ylabel("sigma")
         ax.set_title(f, fontsize=9)
         ax.grid(alpha=0.3)

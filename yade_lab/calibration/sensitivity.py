@@ -9,11 +9,13 @@ compare directly: "the change of the feature over the parameter's whole range".
 * ``oat`` (the papers' method): each parameter alone at ``levels`` (5) evenly spaced values of
   its range, the others at the card's value. Index per (parameter, quantity): ``effect`` = max - min
   over the sweep and ``slope`` = least-squares d quantity / d u.
-* ``morris``: elementary effects of Morris (1991) on ``trajectories`` (r = 4) random one-at-a-time
-  trajectories over a ``levels``-level grid (p = 4, jump Delta = p / (2 (p - 1))), implemented with
-  numpy (SALib would pull a second numpy, see optimize.py): EE_i = (y(x + Delta e_i) - y(x)) / Delta
-  (with -Delta at the upper edge); indices mu (mean EE), mu* (mean |EE|, Campolongo et al. 2007)
-  and sigma (standard deviation: interaction / non-linearity). Cost r (d + 1) points.
+* ``morris``: elementary effects of Morris (1991) by SALib (``SALib.sample.morris`` for the design,
+  ``SALib.analyze.morris`` for the indices; installed by ``make setup`` without its dependencies, so
+  Debian's numpy stays the only one: ``yade_lab/thirdparty.py``) on ``trajectories`` (r = 4) random
+  one-at-a-time trajectories over a ``levels``-level grid (p = 4, jump Delta = p / (2 (p - 1))) of the
+  unit box: EE_i = (y(x + Delta e_i) - y(x)) / Delta; indices mu (mean EE), mu* (mean |EE|, Campolongo
+  et al. 2007), sigma (standard deviation: interaction / non-linearity) and mu*_conf (bootstrap 95 %
+  half-width). Cost r (d + 1) points.
 
 Outputs in ``out``: ``sensitivity.json`` (settings, points, the index table per condition feature
 and aggregated per feature name), ``sensitivity.csv`` (the aggregated table), plots
@@ -34,6 +36,7 @@ from .case import FreeParameter
 from .model import LabModel
 from .optimize import Space
 from .plots import plot_fit, plot_morris, plot_oat
+from ..thirdparty import salib
 
 
 def sensitivity_space(case) -> Space:
@@ -61,39 +64,36 @@ def oat_design(space: Space, levels: int) -> list:
     return design
 
 
-def morris_design(d: int, trajectories: int, levels: int, seed: int) -> list:
-    """List of trajectories; each is (points (d+1, d), order of the moved parameters, signed steps)."""
-    rng = np.random.default_rng(seed)
-    delta = levels / (2.0 * (levels - 1))
-    grid = np.arange(levels) / (levels - 1)
-    out = []
-    for _ in range(trajectories):
-        x = rng.choice(grid, size=d)
-        order = rng.permutation(d)
-        pts, steps = [x.copy()], []
-        for i in order:
-            step = delta if x[i] + delta <= 1 + 1e-12 else -delta
-            x = x.copy()
-            x[i] = min(1.0, max(0.0, x[i] + step))
-            pts.append(x)
-            steps.append(step)
-        out.append((np.array(pts), order, np.array(steps)))
+def morris_design(d: int, trajectories: int, levels: int, seed: int) -> np.ndarray:
+    """Morris one-at-a-time trajectories over the unit box by SALib (``SALib.sample.morris.sample``):
+    an array (trajectories x (d + 1), d) of points on a ``levels``-level grid, each trajectory moving
+    every parameter once by the jump levels / (2 (levels - 1))."""
+    sample, _ = salib()
+    return np.asarray(sample.sample(_unit_problem(d), trajectories, num_levels=levels, seed=seed), float)
+
+
+def morris_indices(X: np.ndarray, Y: np.ndarray, levels: int, seed: int) -> dict:
+    """SALib's Morris analysis (``SALib.analyze.morris.analyze``) of every column of ``Y`` (n_points x
+    n_quantities) over the design ``X``: {'mu', 'mu_star', 'sigma', 'mu_star_conf'}, arrays (d, n_quantities),
+    elementary effects per unit of the unit box; mu_star_conf is SALib's bootstrap 95 % half-width. A column
+    with a failed point (NaN) gives NaN indices."""
+    _, analyze = salib()
+    X = np.asarray(X, float)
+    Y = np.asarray(Y, float)
+    d = X.shape[1]
+    out = {k: np.full((d, Y.shape[1]), np.nan) for k in ("mu", "mu_star", "sigma", "mu_star_conf")}
+    for m in range(Y.shape[1]):
+        if not np.all(np.isfinite(Y[:, m])):
+            continue
+        res = analyze.analyze(_unit_problem(d), X, Y[:, m], num_levels=levels, conf_level=0.95, seed=seed,
+                              print_to_console=False)
+        for k in out:
+            out[k][:, m] = np.asarray(res[k], float)
     return out
 
 
-def morris_indices(trajectories: list, values: list) -> dict:
-    """values[t]: array (d+1, n_quantities) along trajectory t -> {'mu', 'mu_star', 'sigma'} (d, n_q)."""
-    d = trajectories[0][0].shape[1]
-    ee = [[] for _ in range(d)]
-    for (pts, order, steps), y in zip(trajectories, values):
-        y = np.asarray(y, float)
-        for k, i in enumerate(order):
-            ee[i].append((y[k + 1] - y[k]) / steps[k])
-    ee = [np.array(e) for e in ee]
-    mu = np.array([e.mean(axis=0) for e in ee])
-    mu_star = np.array([np.abs(e).mean(axis=0) for e in ee])
-    sigma = np.array([e.std(axis=0, ddof=1) if len(e) > 1 else np.zeros(e.shape[1]) for e in ee])
-    return {"mu": mu, "mu_star": mu_star, "sigma": sigma}
+def _unit_problem(d: int) -> dict:
+    return {"num_vars": d, "names": [f"u{i}" for i in range(d)], "bounds": [[0.0, 1.0]] * d}
 
 
 def _quantities(ev: obj.Evaluation) -> dict:
@@ -125,8 +125,8 @@ def sensitivity(case, out: str, method: str | None = None, store: str | None = N
         design = oat_design(space, levels)
         units = [u for _, _, u in design]
     else:
-        trajs = morris_design(space.dim, case.sensitivity.get("trajectories", 4), levels, case.seed)
-        units = [space.round(u) for t in trajs for u in t[0]]
+        X = morris_design(space.dim, case.sensitivity.get("trajectories", 4), levels, case.seed)
+        units = [space.round(u) for u in X]
     points = [space.from_unit(u) for u in units]
     log(f"[sensitivity] {method}: {len(points)} points over {', '.join(space.names)} ({len(measured)} condition(s) "
         f"each); store {store}")
@@ -171,24 +171,20 @@ def sensitivity(case, out: str, method: str | None = None, store: str | None = N
                                   title=f"one-at-a-time: {p}"))
         result_points = rows
     else:
-        vals = []
-        i = 0
-        for t in trajs:
-            vals.append(Y[i:i + len(t[0])])
-            i += len(t[0])
-        idx = morris_indices(trajs, vals)
+        idx = morris_indices(np.array(units), Y, levels, case.seed)
         for j, p in enumerate(space.names):
             for m, k in enumerate(keys):
                 table.append({"parameter": p, "quantity": k, "feature": _feature_of(k),
-                              "mu": float(idx["mu"][j, m]), "mu_star": float(idx["mu_star"][j, m]),
-                              "sigma": float(idx["sigma"][j, m])})
-        agg = _aggregate(table, ("mu", "mu_star", "sigma"))
+                              **{f: (None if not np.isfinite(idx[f][j, m]) else float(idx[f][j, m]))
+                                 for f in ("mu", "mu_star", "sigma", "mu_star_conf")}})
+        agg = _aggregate(table, ("mu", "mu_star", "sigma", "mu_star_conf"))
         feats = sorted({r["feature"] for r in agg})
         plots.append(plot_morris(agg, os.path.join(out, "morris.png"), feats))
         result_points = [{"u": [float(x) for x in u], "values": p, "quantities": q}
                          for u, p, q in zip(units, points, quants)]
     with open(os.path.join(out, "sensitivity.csv"), "w", newline="") as fh:
-        cols = ["parameter", "feature"] + (["effect", "slope"] if method == "oat" else ["mu", "mu_star", "sigma"])
+        cols = ["parameter", "feature"] + (["effect", "slope"] if method == "oat"
+                                           else ["mu", "mu_star", "sigma", "mu_star_conf"])
         wr = csv.DictWriter(fh, fieldnames=cols, extrasaction="ignore")
         wr.writeheader()
         for r in agg:
@@ -198,8 +194,9 @@ def sensitivity(case, out: str, method: str | None = None, store: str | None = N
                "trajectories": case.sensitivity.get("trajectories", 4) if method == "morris" else None,
                "quantity_definition": "simulated feature / measured scale (1 = measured); 'objective' is J",
                "index_definition": ("effect = max - min over the sweep, slope = d quantity / d u (u: 0..1 over the bounds)"
-                                    if method == "oat" else "Morris elementary effects per unit u: mu, mu* = mean |EE|, "
-                                                            "sigma"),
+                                    if method == "oat" else "Morris elementary effects per unit u (SALib 1.4.7, "
+                                                            "SALib.sample.morris / SALib.analyze.morris): mu, mu* = "
+                                                            "mean |EE|, sigma, mu*_conf = bootstrap 95 % half-width"),
                "table": agg, "table_per_condition": table, "points": result_points,
                "evaluations": {"points": len(points), **counts}, "plots": plots,
                "wall_time_s": round(time.perf_counter() - t0, 2)}
@@ -229,7 +226,7 @@ def _aggregate(table, fields):
             row = {"parameter": p, "feature": f}
             for k in fields:
                 vals = [r[k] for r in sel if r[k] is not None]
-                if k in ("effect", "mu_star", "sigma"):
+                if k in ("effect", "mu_star", "sigma", "mu_star_conf"):
                     vals = [abs(v) for v in vals]
                 row[k] = float(np.mean(vals)) if vals else None
             out.append(row)
