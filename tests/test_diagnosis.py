@@ -405,6 +405,28 @@ def test_smallest_gap_point_needs_every_packing():
     assert _smallest_gap_point(Rec(), Case(), None, {"a": 0.0}) is None
 
 
+def test_smallest_gap_point_breaks_ties_by_the_raw_gap(tmp_path):
+    """Two points both within the noise everywhere (gap beyond noise 0 on a wide ruler): the answer is the one
+    with the smaller raw gap, not the first one evaluated."""
+    import dataclasses
+    from yade_lab.diagnosis.workflow import _smallest_gap_point, block_features
+    case, _, _ = load_diagnosis_case(_sparse_case(tmp_path, {}))
+    case_e = dataclasses.replace(case, replicates=2)
+    model = AnalyticModel(case_e, None)
+    far, near = {"friction": 0.6, "stiffness": 3e5}, {"friction": 1.0, "stiffness": 3e5}
+    for pt in (far, near):                      # 'far' first: a strict '<' on the excess alone would keep it
+        model.simulate_many([pt, pt], [1, 1001])
+    n = len(block_features(case_e, model.record[0][2]))
+    wide = np.full(n, 10.0)                     # thresholds of 10 x the reference: every excess is 0
+    g, params, raw = _smallest_gap_point(model, case_e, wide, near)
+    assert g == 0.0 and params == near
+    raws = {}
+    for pt in (far, near):
+        runs = [c for p, sd, c in model.record if p == pt]
+        raws[pt["friction"]] = rg.gap(rg.mean_features([block_features(case_e, c) for c in runs]))["overall"]
+    assert raw == pytest.approx(raws[1.0]) and raws[1.0] < raws[0.6]
+
+
 def test_gaps_at_points_put_the_truth_near_zero_beyond_noise(tmp_path):
     from yade_lab.diagnosis.workflow import gaps_at_points
     path = _case(tmp_path, {"rolling_resistance": 0.2, "friction": 0.6}, {"friction": 0.6})
@@ -515,22 +537,7 @@ def test_recalibration_minimising_the_gap(tmp_path):
 
 def test_workflow_sparse_end_strengths_name_rolling_resistance(tmp_path):
     """Table 4 style: one strength at 5 % per normal stress, beyond what friction <= 1 can give."""
-    rock = load_card(os.path.join(ROOT, "materials", "rockfill-seed000-table3.yaml"))
-    truth = rock.with_values(friction=1.0, rolling_resistance=0.25).to_dict()
-    files = []
-    for sn in (50.0, 75.0, 100.0):
-        c = analytic_shear(truth, sn, seed=11)
-        p = tmp_path / f"s{int(sn)}.csv"
-        write_curve(p, Curve("direct_shear", {"normal_stress_kpa": sn},
-                             {"shear_strain": c.columns["shear_strain"][-1:],
-                              "shear_stress_kpa": c.columns["shear_stress_kpa"][-1:]}))
-        files.append(p.name)
-    from yade_lab.cards import dump_card
-    dump_card(rock.with_values(friction=0.5, rolling_resistance=0.0), tmp_path / "start.yaml")
-    raw = {"experiment": "rockfill-shear", "material": "start.yaml", "measured": files, "quick": True, "seed": 1,
-           "parameters": {"stiffness": {"bounds": [5e4, 1e6], "scale": "log"}, "friction": [0.05, 1.0]},
-           "diagnosis": {"budget_existing": 12, "budget_effect": 14}}
-    (tmp_path / "case.yaml").write_text(yaml.safe_dump(raw))
+    _sparse_case(tmp_path, {"budget_existing": 12, "budget_effect": 14})
     res = diagnose(str(tmp_path / "case.yaml"), str(tmp_path / "out"), log=lambda *_: None, model_factory=AnalyticModel)
     doc = res["json"]
     assert {r["region"] for r in doc["disagreement"]} == {"large_strain", "stress_dependence"}

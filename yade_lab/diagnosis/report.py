@@ -348,13 +348,19 @@ def build_markdown(result: dict, doc: dict, plots: dict) -> str:
         L.append(f"`{missing}` added; all free parameters recalibrated together ({st['points']} of {st['budget']} points, "
                  f"{st['stop_reason']}):")
         L.append("")
-        L.append("| parameter | start | calibrated | bounds |")
-        L.append("| --- | --- | --- | --- |")
+        chosen = result["final"]["params"]
+        minimised = ("the diagnosis' raw gap" if st.get("objective_kind") == "gap"
+                     else "the case's calibration objective")
+        L.append(f"The recalibration minimised {minimised}; the extended card takes "
+                 f"{st.get('chosen_by', 'its answer')}.")
+        L.append("")
+        L.append("| parameter | start | the calibration's answer | in the extended card | bounds |")
+        L.append("| --- | --- | --- | --- | --- |")
         for k, v in st["parameters"].items():
-            L.append(f"| {k} | {_f(v['start'], '.4g')} | {_f(v['calibrated'], '.4g')} | {_f(v['bounds'][0], '.3g')} - "
-                     f"{_f(v['bounds'][1], '.3g')} |")
+            L.append(f"| {k} | {_f(v['start'], '.4g')} | {_f(v['calibrated'], '.4g')} | {_f(chosen.get(k), '.4g')} | "
+                     f"{_f(v['bounds'][0], '.3g')} - {_f(v['bounds'][1], '.3g')} |")
         for k, v in st.get("fixed_effect_parameters", {}).items():
-            L.append(f"| {k} (held) | {_f(v, '.4g')} | {_f(v, '.4g')} | - |")
+            L.append(f"| {k} (held) | {_f(v, '.4g')} | {_f(v, '.4g')} | {_f(v, '.4g')} | - |")
         L.append("")
         L.append(f"Extended card: `{doc['material_out']}`.")
     else:

@@ -634,7 +634,8 @@ def _recalibrate_with(effect, cand, case, existing, theta1, measured, opts, stor
         pick = _smallest_gap_point(model, case_e, sigma_ref, theta)
         if pick is not None:
             theta = pick[1]
-            chosen_by = f"the smallest gap beyond noise over the {reps} packings of each point ({pick[0]:.4g})"
+            chosen_by = (f"the smallest gap beyond noise over the {reps} packings of each point ({pick[0]:.4g}; "
+                         f"ties to the smaller raw gap, {pick[2]:.4g})")
             log(f"[diagnose] {effect.name}: answer by the gap beyond noise over {reps} packings: "
                 f"{', '.join(f'{k}={v:.4g}' for k, v in theta.items())} ({pick[0]:.4g})")
     feats, sigma, sims = evaluate_at(model, case_e, theta, seeds)
@@ -655,8 +656,9 @@ def _recalibrate_with(effect, cand, case, existing, theta1, measured, opts, stor
 
 
 def _smallest_gap_point(model, case_e, sigma_ref, theta):
-    """(gap, params) of the point the recalibration evaluated at every replicate packing with the smallest gap
-    beyond noise of its mean features (ruler ``sigma_ref``), or None when no point has all its packings."""
+    """(gap, params, raw gap) of the point the recalibration evaluated at every replicate packing with the smallest
+    gap beyond noise of its mean features (ruler ``sigma_ref``), ties broken by the smaller raw gap; None when no
+    point has all its packings."""
     from ..calibration.calibrate import replicate_seeds
     reps = replicate_seeds(case_e)
     per_point = {}
@@ -667,11 +669,12 @@ def _smallest_gap_point(model, case_e, sigma_ref, theta):
     for key, runs in per_point.items():
         if len(runs) < len(reps) or not all(_ok(c) for c in runs.values()):
             continue
-        g = rg.excess_gap(rg.mean_features([block_features(case_e, runs[s]) for s in reps]), sigma_ref,
-                          len(reps))["overall"]
-        if best is None or g < best[0]:
-            best = (g, {k: float(v) for k, v in key})
-    return best
+        feats = rg.mean_features([block_features(case_e, runs[s]) for s in reps])
+        # ties (several points within the noise everywhere: gap beyond noise 0) go to the smaller raw gap
+        rank = (rg.excess_gap(feats, sigma_ref, len(reps))["overall"], rg.gap(feats)["overall"])
+        if best is None or rank < best[0]:
+            best = (rank, {k: float(v) for k, v in key})
+    return None if best is None else (best[0][0], best[1], best[0][1])
 
 
 def copy_result(result):  # pragma: no cover - convenience for interactive use
