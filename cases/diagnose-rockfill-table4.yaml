@@ -25,9 +25,10 @@ weights: {points: 1.0, mc_phi: 0.0, mc_c: 0.0}
 diagnosis:
   budget_existing: 12
   budget_effect: 12
-  # 3 packings per recalibration point, the answer chosen by the gap beyond noise over them: measured on
-  # session 6's stored points (docs/diagnosis.md, session 8): rolling_resistance named, gap 0.226 -> 0.084,
-  # strengths 44 / 61 / 76 kPa against 61 / 70 / 88. Without it: null.
+  # 3 packings per recalibration point, the answer chosen by the gap beyond noise over them (without it: null),
+  # and the recalibrations minimising the diagnosis' raw gap (docs/diagnosis.md, session 11): rolling_resistance
+  # named, gap beyond noise 0.226 -> 0, raw 0.375 -> 0.094, strengths 53.8 / 66.9 / 77.2 kPa (mean of seeds 1-3)
+  # against 61 / 70.2 / 87.6, intercept 30.8 kPa against 33.0; 20.6 min on 2 jobs
   recalibration_replicates: 3
   # the recalibrations with an effect minimise the diagnosis' own raw gap (the three strengths and the strength
   # line's slope and intercept, each region weighing the same), not the case's objective (the strengths alone)
