@@ -536,7 +536,7 @@ def per_body_critical_steps(mu_r=None) -> dict:
             "wall_contacts": nwall[ids]}
 
 
-def _scale_masses(box, true_mass, true_inertia, quantile, factor_max) -> dict:
+def _scale_masses(true_mass, true_inertia, quantile, factor_max) -> dict:
     """Selective mass scaling of the shear: every sphere whose critical step sqrt(2 m / K) (translation or
     rotation, ``per_body_critical_steps`` with its true mass) lies below the ``quantile``-th percentile of all
     loaded spheres' steps gets mass and rotational inertia times f = min(factor_max, (target / step)^2), so
@@ -675,7 +675,7 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
         for b in box.sphere_ids:
             true_mass[b] = O.bodies[b].state.mass
             true_inertia[b] = Y.Vector3(O.bodies[b].state.inertia)
-        mass_info["start"] = _scale_masses(box, true_mass, true_inertia, mass_q, params["mass_scaling_max"])
+        mass_info["start"] = _scale_masses(true_mass, true_inertia, mass_q, params["mass_scaling_max"])
         mass_info["rescales"] = 1
         mass_info["last"] = mass_info["start"]
     v, L = shear_velocity(params, d50, rho)
@@ -750,7 +750,7 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
                 refreshes += 1
             ticks += 1
             if mass_q > 0 and ticks % int(params["mass_scaling_refresh"]) == 0:
-                mass_info["last"] = _scale_masses(box, true_mass, true_inertia, mass_q, params["mass_scaling_max"])
+                mass_info["last"] = _scale_masses(true_mass, true_inertia, mass_q, params["mass_scaling_max"])
                 mass_info["rescales"] += 1
             next_refresh = O.time + refresh_time
     wall = time.perf_counter() - t0
