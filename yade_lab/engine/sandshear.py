@@ -508,24 +508,34 @@ def per_body_critical_steps(mu_r=None) -> dict:
     O = Y.O
     n = len(O.bodies)
     rad = np.array([b.shape.radius if isinstance(b.shape, Y.Sphere) else 0.0 for b in O.bodies])
+    # one Python pass gathers the loaded contacts, numpy does the rest (both bodies of a contact in turn, so
+    # every body sums its contacts in the order of the interaction container)
+    rows = [(i.id1, i.id2, *i.geom.normal, i.phys.kn, i.phys.ks, i.phys.kr, i.geom.refR1, i.geom.refR2)
+            for i in O.interactions if i.isReal and i.phys.normalForce.norm() != 0]
     kt, kr = np.zeros((n, 3)), np.zeros((n, 3))
     nc, nwall = np.zeros(n), np.zeros(n)
-    for i in O.interactions:
-        if not i.isReal or i.phys.normalForce.norm() == 0:
-            continue
-        nn = np.array(i.geom.normal) ** 2
-        kn, ks = i.phys.kn, i.phys.ks
-        ra, rb = rad[i.id1], rad[i.id2]
+    if rows:
+        c = np.array(rows, float)
+        id1, id2 = c[:, 0].astype(int), c[:, 1].astype(int)
+        nn = c[:, 2:5] ** 2
+        kn, ks = c[:, 5], c[:, 6]
+        ra, rb = rad[id1], rad[id2]
         if mu_r is None:
-            k_roll = i.phys.kr
+            k_roll = c[:, 7]
         else:
-            rs = rb if ra == 0 else ra if rb == 0 else ra * rb / (ra + rb)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rs = np.where(ra == 0, rb, np.where(rb == 0, ra, ra * rb / (ra + rb)))
             k_roll = 2.25 * kn * mu_r ** 2 * rs ** 2
-        for b, R in ((i.id1, i.geom.refR1), (i.id2, i.geom.refR2)):
-            kt[b] += nn * (kn - ks) + ks
-            kr[b] += np.array([nn[1] + nn[2], nn[0] + nn[2], nn[0] + nn[1]]) * ks * R * R + k_roll
-            nc[b] += 1
-            nwall[b] += (ra == 0 or rb == 0)
+        t = nn * (kn - ks)[:, None] + ks[:, None]
+        perp = np.stack([nn[:, 1] + nn[:, 2], nn[:, 0] + nn[:, 2], nn[:, 0] + nn[:, 1]], axis=1)
+        wall = ((ra == 0) | (rb == 0)).astype(float)
+        body = np.stack([id1, id2], axis=1).ravel()
+        R = c[:, 8:10].ravel()
+        np.add.at(kt, body, np.repeat(t, 2, axis=0))
+        np.add.at(kr, body, np.repeat(perp * ks[:, None], 2, axis=0) * R[:, None] * R[:, None]
+                  + np.repeat(k_roll, 2)[:, None])
+        np.add.at(nc, body, 1.0)
+        np.add.at(nwall, body, np.repeat(wall, 2))
     ids = np.array([b.id for b in O.bodies if b.dynamic and isinstance(b.shape, Y.Sphere)], dtype=int)
     m = np.array([O.bodies[int(b)].state.mass for b in ids])
     inertia = np.array([O.bodies[int(b)].state.inertia[0] for b in ids])
