@@ -126,9 +126,17 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
         sd = np.sqrt(np.maximum(np.diag(cov), 1e-300))
         corr = (cov / np.outer(sd, sd)).round(4).tolist()
 
+    # can any parameter point reach the measured sparse points? (the envelope-shape floor, attainability.py)
+    att_evs = [e for _, e in cache.values()] + evs[1:]
+    att_units = [np.array(u) for u in cache] + [best["u"]] * (len(evs) - 1)
+    attain = {"calibration": _attainability(measured, att_evs, att_units, log, "calibration specimens")}
+
     refined = None
     if case.refine is not None:
         refined = refine(case, space, best["u"], jac, store, jobs, log, out, refine_model)
+        attain["refinement"] = _attainability(case_refine_measured(case), refined.pop("packing_evaluations"),
+                                              refined.pop("packing_units"), log,
+                                              "refinement specimens")
         final_params = space.from_unit(refined["u"])
         for name, entry in params_out.items():
             entry["refined"] = final_params[name]
@@ -181,6 +189,7 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
                                     "index": b["index"]} for b in res.basins], **counts},
         "material_out": card_path,
         "refine": refined,
+        "attainability": attain,
         "plots": plots,
         "store": os.path.abspath(store),
         "wall_time_s": round(time.perf_counter() - t0, 2),
@@ -217,11 +226,15 @@ def refine(case, space, u0, jac, store, jobs, log, out, model_factory=None) -> d
 
     reps = [case.seed + 1000 * k for k in range(ref.get("replicates", 1))]
 
+    packing_evs, packing_units = [], []
+
     def run(u):
         """Simulated curves (of the first packing) and the evaluation, averaged over the replicate packings."""
         p = space.from_unit(u)
         sims = fmodel.simulate_many([p] * len(reps), reps if len(reps) > 1 else None)
         evs = [obj.evaluate(measured, s, case.weights, fmodel.blocks) for s in sims]
+        packing_evs.extend(evs)
+        packing_units.extend([np.array(u, float)] * len(evs))
         return sims[0], (evs[0] if len(evs) == 1 else average_evaluations(evs))
 
     log(f"[calibrate] refine: calibrated point on the refinement specimens (sets {ref['sets']}, "
@@ -265,7 +278,33 @@ def refine(case, space, u0, jac, store, jobs, log, out, model_factory=None) -> d
     return {"u": u, "sets": ref["sets"], "quick": ref["quick"], "replicate_seeds": reps, "history": hist,
             "objective_before": hist[0]["objective"], "objective_after": ev.value,
             "method": "output space mapping: Gauss-Newton steps with the quick response surfaces' Jacobian, "
-                      "Broyden-updated after each step, on the residuals simulated at the refinement size", **fmodel.counts(), "plot": plot}
+                      "Broyden-updated after each step, on the residuals simulated at the refinement size", **fmodel.counts(), "plot": plot,
+            "packing_evaluations": packing_evs, "packing_units": packing_units}
+
+
+def case_refine_measured(case):
+    """The measured curves of the refinement stage (the same conditions as the case's)."""
+    import dataclasses
+    return dataclasses.replace(case, blocks=case.refine["blocks"], refine=None).measured
+
+
+def _attainability(measured, evaluations, units, log, where) -> list:
+    """``attainability.attainability_of`` with a log line per group; [] without sparse point groups."""
+    from .attainability import attainability_of
+    try:
+        groups = attainability_of(measured, evaluations, units=units)
+    except (ValueError, RuntimeError) as exc:
+        log(f"[calibrate] attainability ({where}): not computed ({exc})")
+        return []
+    for g in groups:
+        lo, hi = g["floor_interval_95"]
+        dep = g.get("shape_sensitivity", {}).get("depends_on_parameters")
+        log(f"[calibrate] attainability ({where}, {g['series']} series, points at {g['strain']:g}): any "
+            f"envelope of the model's shape misses the measured points by at least {g['floor']:.2%} "
+            f"(95 % {lo:.2%}-{hi:.2%}; a straight line: {g['straight_line_floor']:.2%}); the shape "
+            + ("depends on the parameters" if dep else "does not measurably depend on the parameters"
+               if dep is not None else "was not regressed on the parameters"))
+    return groups
 
 
 def replicate_seeds(case) -> list:
