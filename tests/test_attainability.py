@@ -113,6 +113,9 @@ class LineToyModel:
                         for m in self.case.measured])
         return out
 
+    def counts(self):
+        return {}
+
 
 def test_calibrate_reports_the_floor_for_sparse_strengths(tmp_path):
     for s, v in zip(STRESS, TABLE4):
@@ -122,11 +125,17 @@ def test_calibrate_reports_the_floor_for_sparse_strengths(tmp_path):
     (tmp_path / "card.yaml").write_text(yaml.safe_dump(card))
     raw = {"experiment": "rockfill-shear", "material": "card.yaml", "measured": [f"s{s:g}.csv" for s in STRESS],
            "parameters": {"friction": [0.05, 1.5]}, "budget": 8, "seed": 1, "seeds": [2],
-           "weights": {"points": 1.0, "mc_phi": 0.0, "mc_c": 0.0}}
+           "weights": {"points": 1.0, "mc_phi": 0.0, "mc_c": 0.0},
+           "refine": {"steps": 1, "replicates": 2}}
     (tmp_path / "case.yaml").write_text(yaml.safe_dump(raw))
     case = load_case(tmp_path / "case.yaml")
     lines = []
-    s = calibrate(case, str(tmp_path / "out"), model=LineToyModel(case), log=lines.append)
+    s = calibrate(case, str(tmp_path / "out"), model=LineToyModel(case), refine_model=LineToyModel,
+                  log=lines.append)
+    ref = s["attainability"]["refinement"][0]
+    assert ref["series"] == 2 * len(s["refine"]["history"])   # every refinement point at its two packings
+    assert ref["floor"] == pytest.approx(0.02837, abs=1e-4)
+    assert "packing_evaluations" not in s["refine"]
     g = json.loads((tmp_path / "out" / "calibration.json").read_text())["attainability"]["calibration"][0]
     assert g == s["attainability"]["calibration"][0] or g["floor"] == pytest.approx(s["attainability"]["calibration"][0]["floor"])
     assert g["series"] == 9                      # 8 points + 1 noise packing
