@@ -66,6 +66,9 @@ def test_envelope_attainability_recovers_the_shape_and_judges_a_target():
     dep = att.envelope_attainability(STRESS, TABLE4, _series(rng, 40, 0.06, 0.003, units=U), units=U)
     assert dep["shape_sensitivity"]["depends_on_parameters"]
     assert dep["shape_sensitivity"]["per_unit_range"][0] > 0.03
+    # four cards cannot be regressed on three parameters: no sensitivity claimed
+    few = att.envelope_attainability(STRESS, TABLE4, S[:12], units=np.repeat(U[:4], 3, axis=0))
+    assert "shape_sensitivity" not in few
     with pytest.raises(ValueError):
         att.envelope_attainability(STRESS, TABLE4, S[:1])
 

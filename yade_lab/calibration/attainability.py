@@ -82,7 +82,7 @@ def envelope_attainability(stress, measured, simulated, units=None, target: floa
     ``stress`` (n,) the conditions' stresses (kPa), ``measured`` (n,) the measured values, ``simulated``
     (k, n) one row per simulated series (one card and packing); ``units`` (k, d) optional, the series'
     parameters in the unit box, for the shape's sensitivity (regression of the shape at the middle
-    condition on the parameters). ``target`` an optional largest relative error to judge.
+    condition on the parameters; only with at least 2 (d + 1) distinct parameter points). ``target`` an optional largest relative error to judge.
     """
     s = np.asarray(stress, float)
     m = np.asarray(measured, float)
@@ -120,7 +120,8 @@ def envelope_attainability(stress, measured, simulated, units=None, target: floa
     }
     if units is not None:
         U = np.asarray(units, float)[ok]
-        if U.shape[0] == k and k > U.shape[1] + 2:
+        distinct = len({tuple(np.round(row, 9)) for row in U})
+        if U.shape[0] == k and distinct >= 2 * (U.shape[1] + 1):   # else too few cards to regress on
             A = np.column_stack([np.ones(k), U - U.mean(axis=0)])
             y = shapes[:, mid]
             coef, *_ = np.linalg.lstsq(A, y, rcond=None)
