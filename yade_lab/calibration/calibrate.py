@@ -299,11 +299,16 @@ def _attainability(measured, evaluations, units, log, where) -> list:
     for g in groups:
         lo, hi = g["floor_interval_95"]
         dep = g.get("shape_sensitivity", {}).get("depends_on_parameters")
-        log(f"[calibrate] attainability ({where}, {g['series']} series, points at {g['strain']:g}): any "
-            f"envelope of the model's shape misses the measured points by at least {g['floor']:.2%} "
-            f"(95 % {lo:.2%}-{hi:.2%}; a straight line: {g['straight_line_floor']:.2%}); the shape "
-            + ("depends on the parameters" if dep else "does not measurably depend on the parameters"
-               if dep is not None else "was not regressed on the parameters"))
+        head = (f"[calibrate] attainability ({where}, {g['series']} series, points at {g['strain']:g}): an envelope "
+                f"of the model's mean shape misses the measured points by at least {g['floor']:.2%} (95 % "
+                f"{lo:.2%}-{hi:.2%}; a straight line: {g['straight_line_floor']:.2%}); ")
+        if dep:
+            tail = "the shape depends on the parameters, so this is no bound for other parameter values"
+        elif dep is None:
+            tail = "too few distinct points to test whether the shape depends on the parameters"
+        else:
+            tail = "the shape does not measurably depend on the parameters: a floor for any calibration of them"
+        log(head + tail)
     return groups
 
 
