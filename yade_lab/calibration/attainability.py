@@ -82,7 +82,8 @@ def envelope_attainability(stress, measured, simulated, units=None, target: floa
     ``stress`` (n,) the conditions' stresses (kPa), ``measured`` (n,) the measured values, ``simulated``
     (k, n) one row per simulated series (one card and packing); ``units`` (k, d) optional, the series'
     parameters in the unit box, for the shape's sensitivity (regression of the shape at the middle
-    condition on the parameters; only with at least 2 (d + 1) distinct parameter points). ``target`` an optional largest relative error to judge.
+    condition on the parameters; only with at least 2 (d + 1) distinct parameter points). ``target``: an
+    optional largest relative error to judge against the floor's 95 % interval.
     """
     s = np.asarray(stress, float)
     m = np.asarray(measured, float)
@@ -142,8 +143,9 @@ def envelope_attainability(stress, measured, simulated, units=None, target: floa
 
 def point_groups(measured: list, evaluations: list) -> list:
     """Group the sparse ``points`` features of several evaluations by strain: one group per strain that
-    three or more conditions with distinct stresses share. Returns [(x, stresses, measured values,
-    simulated (k, n))] with one row per evaluation whose features at that strain are all simulated."""
+    three or more conditions with distinct stresses share. Returns [(x, stresses, measured values, simulated
+    rows, evaluation indices)]: one row (n values) per evaluation whose features at that strain are all
+    simulated, and the index of that evaluation."""
     stress_of = {}
     from .objective import condition_label
     for c in measured:
