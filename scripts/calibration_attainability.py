@@ -67,11 +67,11 @@ def main(argv=None):
                 continue
             rest = {k: v for k, v in r.spec.params.items() if k not in varying}
             size = tuple((k, rest.get(k)) for k in SIZE_KEYS if k in rest)
-            series[(size, _key(r.spec.material), r.spec.seed, _key(rest))][hit[0]] = (r.run_id, exp.to_curve(r))
+            series[(size, _key(r.spec.material), r.spec.seed, _key(rest))][hit[0]] = exp.to_curve(r)
     by_size = collections.defaultdict(list)
     for (size, mat, seed, _), conds in series.items():
         if len(conds) == len(block.measured):
-            by_size[size].append((json.loads(mat), seed, [conds[i][1] for i in range(len(block.measured))]))
+            by_size[size].append((json.loads(mat), seed, [conds[i] for i in range(len(block.measured))]))
     report = {"case": os.path.abspath(a.case), "dirs": [os.path.abspath(d) for d in a.dirs], "sizes": []}
     for size, rows in sorted(by_size.items(), key=lambda kv: str(kv[0])):
         evs, units, cards = [], [], collections.defaultdict(list)

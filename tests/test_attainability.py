@@ -138,9 +138,9 @@ def test_calibrate_reports_the_floor_for_sparse_strengths(tmp_path):
     ref = s["attainability"]["refinement"][0]
     assert ref["series"] == 2 * len(s["refine"]["history"])   # every refinement point at its two packings
     assert ref["floor"] == pytest.approx(0.02837, abs=1e-4)
-    assert "packing_evaluations" not in s["refine"]
+    assert "attainability" not in s["refine"]
     g = json.loads((tmp_path / "out" / "calibration.json").read_text())["attainability"]["calibration"][0]
-    assert g == s["attainability"]["calibration"][0] or g["floor"] == pytest.approx(s["attainability"]["calibration"][0]["floor"])
+    assert g["floor"] == pytest.approx(s["attainability"]["calibration"][0]["floor"])   # written as returned
     assert g["series"] == 9                      # 8 points + 1 noise packing
     assert g["floor"] == pytest.approx(0.02837, abs=1e-4)   # the straight line's floor: the model cannot bend
     assert any("attainability (calibration specimens" in ln for ln in lines)

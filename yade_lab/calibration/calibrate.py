@@ -134,9 +134,7 @@ def calibrate(case, out: str, store: str | None = None, jobs: int | None = None,
     refined = None
     if case.refine is not None:
         refined = refine(case, space, best["u"], jac, store, jobs, log, out, refine_model)
-        attain["refinement"] = _attainability(case_refine_measured(case), refined.pop("packing_evaluations"),
-                                              refined.pop("packing_units"), log,
-                                              "refinement specimens")
+        attain["refinement"] = refined.pop("attainability")
         final_params = space.from_unit(refined["u"])
         for name, entry in params_out.items():
             entry["refined"] = final_params[name]
@@ -279,13 +277,7 @@ def refine(case, space, u0, jac, store, jobs, log, out, model_factory=None) -> d
             "objective_before": hist[0]["objective"], "objective_after": ev.value,
             "method": "output space mapping: Gauss-Newton steps with the quick response surfaces' Jacobian, "
                       "Broyden-updated after each step, on the residuals simulated at the refinement size", **fmodel.counts(), "plot": plot,
-            "packing_evaluations": packing_evs, "packing_units": packing_units}
-
-
-def case_refine_measured(case):
-    """The measured curves of the refinement stage (the same conditions as the case's)."""
-    import dataclasses
-    return dataclasses.replace(case, blocks=case.refine["blocks"], refine=None).measured
+            "attainability": _attainability(measured, packing_evs, packing_units, log, "refinement specimens")}
 
 
 def _attainability(measured, evaluations, units, log, where) -> list:
