@@ -290,3 +290,58 @@ def test_polar_distribution_and_shear_band_on_synthetic_data():
     b = shear_band(pos, vel, 0.2, 1e-3, 0.024)
     assert b["thickness_m"] == pytest.approx(3.2e-3, rel=0.1)
     assert b["thickness_in_mean_diameters"] == pytest.approx(3.2, rel=0.1)
+
+
+# ---- the cost probe of sizes too large to run (scripts/sand_throughput_probe.py) --------------------------------
+def test_tile_packing_is_finer_in_the_same_box_without_overlap():
+    from yade_lab.gradation import tile_packing
+    rng = np.random.default_rng(3)
+    # a non-overlapping source inside a 10 x 8 mm box, 0.5-1 mm radii on a loose lattice
+    xs, ys, zs = np.meshgrid(np.arange(1, 10, 2.0), np.arange(1, 8, 2.0), np.arange(1, 6, 2.0), indexing="ij")
+    c = np.column_stack([xs.ravel(), ys.ravel(), zs.ravel()]) * 1e-3
+    r = rng.uniform(0.5e-3, 1.0e-3, len(c))
+    t, rt = tile_packing(c, r, 0.010, 0.008, 2)
+    assert len(t) == 8 * len(c) and len(rt) == 8 * len(r)
+    assert np.allclose(np.sort(rt), np.sort(np.tile(r / 2, 8)))
+    assert np.all(t[:, 0] - rt >= -1e-15) and np.all(t[:, 0] + rt <= 0.010 + 1e-15)
+    assert np.all(t[:, 1] - rt >= -1e-15) and np.all(t[:, 1] + rt <= 0.008 + 1e-15)
+    height = float(np.max(c[:, 2] + r))  # z: two copies of the source's height, each half as high
+    assert np.max(t[:, 2] + rt) == pytest.approx(height, rel=1e-12)
+    d = np.linalg.norm(t[:, None, :] - t[None, :, :], axis=2) - (rt[:, None] + rt[None, :])
+    np.fill_diagonal(d, np.inf)
+    assert d.min() >= -1e-15
+    same, same_r = tile_packing(c, r, 0.010, 0.008, 1)
+    assert np.array_equal(same, c) and np.array_equal(same_r, r)
+    with pytest.raises(ValueError):
+        tile_packing(c, r, 0.010, 0.008, 0)
+
+
+@pytest.mark.yade
+def test_throughput_probe_runs_the_lab_scenes(tmp_path):
+    """The probe confines with the servo and shears with the lab's shear scene: the plate loads the specimen to
+    the target,
+    the shear step is the stiffness-based one (<= Rayleigh), the counts are the steps asked for. It replaces the
+    loaded scene, so it runs after the tests that read the fixture's last scene."""
+    from yade_lab.cards import load_card
+    from yade_lab.experiments import sand_shear as exp
+    from yade_lab.spec import validate_params
+    try:
+        from yade_lab.engine import load_yade
+        load_yade()
+    except Exception as exc:  # pragma: no cover
+        pytest.skip(f"YADE not available: {exc}")
+    from yade_lab.engine.sandshear import prepare, throughput_probe
+    card = load_card(CARD)
+    p = validate_params(exp.PARAMS, TINY)
+    c, r, _ = prepare(card, p, 5, str(tmp_path))
+    out = throughput_probe(card, p, c, r, confine_steps=20000, shear_steps=200, warmup_steps=100)
+    assert out["particles"] == len(r)
+    assert out["confine"]["steps"] == 20000 and out["shear"]["steps"] == 200
+    # ~6 mm of travel at the plate's speed limit, then the servo: at the target after 20,000 steps (~6 s)
+    assert out["confine"]["contacts"] > len(r)
+    assert out["confine"]["normal_stress_kpa"] == pytest.approx(160.0, rel=0.05)
+    assert out["confine"]["dt_s"] == pytest.approx(0.3 * out["rayleigh_dt_s"], rel=1e-12)
+    assert 0.3 * out["rayleigh_dt_s"] * 0.5 < out["shear"]["dt_s"] <= out["rayleigh_dt_s"] * (1 + 1e-12)
+    for k in ("confine", "shear"):
+        assert out[k]["particle_steps_per_s"] == pytest.approx(
+            len(r) * out[k]["steps"] / out[k]["wall_time_s"], rel=1e-12)

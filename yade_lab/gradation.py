@@ -153,3 +153,20 @@ def gradation_summary(classes, diameters) -> dict:
             "d50_mass_m": float(d[order][np.searchsorted(cm, 0.5)]),
             "d_equivalent_volume_m": float(np.mean(d ** 3) ** (1 / 3)), "particles": int(len(d)),
             "classes": [{"d_lo_m": lo, "d_hi_m": hi, "mass_fraction": f} for lo, hi, f in classes]}
+
+
+def tile_packing(centres, radii, box_length, box_width, tiles: int):
+    """A packing ``tiles`` times finer in the same box: every position and radius / tiles, copied tiles x tiles x
+    tiles times side by side (x, y over the box, z over the source's height max(z + r)). Returns (centres m,
+    radii m); the count is tiles^3 x the source's. Copies do not overlap when the source lies inside its box.
+    For cost probes of fine specimens (scripts/sand_throughput_probe.py), not for results: the fabric repeats."""
+    n = int(tiles)
+    if n < 1:
+        raise ValueError(f"tile_packing: tiles must be >= 1, got {tiles!r}")
+    c = np.asarray(centres, dtype=float) / n
+    r = np.asarray(radii, dtype=float) / n
+    height = float(np.max(c[:, 2] + r))
+    step = np.array([box_length / n, box_width / n, height])
+    shifts = [np.array([i, j, k]) * step for k in range(n) for j in range(n) for i in range(n)]
+    return np.concatenate([c + d for d in shifts]), np.tile(r, n ** 3)
+

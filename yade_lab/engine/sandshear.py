@@ -628,6 +628,42 @@ def _vtk(box, base, tag):
         return f"VTKExporter failed: {exc}"
 
 
+def _confinement_scene(card, params, centres, radii):
+    """The box with the specimen at the card's modulus, the generation friction, no rolling, the confinement's
+    engines and step. Returns (box, target force N, Rayleigh step s, confinement step s, top plate speed limit
+    m/s)."""
+    rho = card["density"]
+    sigma = params["normal_stress_kpa"] * 1e3
+    geo = box_geometry(params)
+    target_force = sigma * geo["area"]
+    diam = 2 * radii
+    d50 = _d50(diam)
+    d_max = float(diam.max())
+    highest = float(np.max(centres[:, 2] + radii))
+    box = SandBox(card, params, card["young_modulus"], params["generation_friction"], highest + 0.05 * d_max, d_max)
+    box.d50 = d50
+    box.add_spheres(centres, radii)
+    dt_rayleigh = rayleigh_timestep(float(radii.min()), rho, card["young_modulus"], card["poisson_ratio"])
+    dt_ref = params["timestep_safety"] * dt_rayleigh  # the confinement's step; the servo's chunk is defined at it
+    box.engines(dt_ref, params["prepare_damping"], GRAVITY)
+    v_max = shear_rate_for_inertial_number(params["prepare_inertial_number"], d50, rho, sigma) * geo["height"]
+    return box, target_force, dt_rayleigh, dt_ref, v_max
+
+
+def _shear_scene(box, card, params, dt_rayleigh):
+    """Shear contacts (card friction, rolling), the stiffness-based step and the card's damping. Returns the
+    rolling summary, YADE's eta and the stepper settings (None: fixed step)."""
+    Y = load_yade()
+    rolling, eta = _switch_to_shear_contacts(box, card, params)
+    stepper = _stepper(params, dt_rayleigh)
+    if stepper:  # from the confinement's step, growing by at most 5 % per update
+        box.add_stepper(*stepper)
+    for e in Y.O.engines:
+        if isinstance(e, Y.NewtonIntegrator):
+            e.damping = card["damping"]
+    return rolling, eta, stepper
+
+
 def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=None) -> dict:
     """One sand direct shear test. Returns {'series', 'units', 'checks', 'info'} (SI).
 
@@ -640,22 +676,13 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
     watch.start("generate")
     centres, radii, prep = prepare(card, params, seed, cache_dir, log)
     rho = card["density"]
-    sigma = params["normal_stress_kpa"] * 1e3
     geo = box_geometry(params)
-    target_force = sigma * geo["area"]
     diam = 2 * radii
-    d50 = _d50(diam)
     d_max = float(diam.max())
     # ---- confinement with the card's modulus, generation friction, no rolling
     watch.start("confine")
-    highest = float(np.max(centres[:, 2] + radii))
-    box = SandBox(card, params, card["young_modulus"], params["generation_friction"], highest + 0.05 * d_max, d_max)
-    box.d50 = d50
-    box.add_spheres(centres, radii)
-    dt_rayleigh = rayleigh_timestep(float(radii.min()), rho, card["young_modulus"], card["poisson_ratio"])
-    dt_ref = params["timestep_safety"] * dt_rayleigh  # the confinement's step; the servo's chunk is defined at it
-    box.engines(dt_ref, params["prepare_damping"], GRAVITY)
-    v_max = shear_rate_for_inertial_number(params["prepare_inertial_number"], d50, rho, sigma) * geo["height"]
+    box, target_force, dt_rayleigh, dt_ref, v_max = _confinement_scene(card, params, centres, radii)
+    d50 = box.d50
     gap = box.top_z() - prep["surface_height_m"]
     it_approach = O.iter
     if gap > 0:  # free travel down to the surface (mean top of the highest 2 % of the spheres)
@@ -669,14 +696,8 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
     emax, emin = params["e_max"], params["e_min"]
     # ---- shear
     watch.start("shear")
-    rolling, eta = _switch_to_shear_contacts(box, card, params)
+    rolling, eta, stepper = _shear_scene(box, card, params, dt_rayleigh)
     mur = card.get("rolling_resistance", 0.0)
-    stepper = _stepper(params, dt_rayleigh)
-    if stepper:  # from the confinement's step, growing by at most 5 % per update
-        box.add_stepper(*stepper)
-    for e in O.engines:
-        if isinstance(e, Y.NewtonIntegrator):
-            e.damping = card["damping"]
     mass_q = float(params["mass_scaling_quantile"])
     mass_info = {"quantile_percent": mass_q, "factor_max": params["mass_scaling_max"], "rescales": 0}
     if mass_q > 0:  # the true masses, kept to rescale from
@@ -899,3 +920,47 @@ def bare_throughput_from_state(path, steps) -> dict:
     wall = _bare_loop(steps, "run")
     return {"particles": n, "steps": int(steps), "wall_time_s": wall, "particle_steps_per_s": n * steps / wall,
             "contacts": int(O.interactions.countReal())}
+
+
+def throughput_probe(card, params, centres, radii, confine_steps, shear_steps, warmup_steps=0) -> dict:
+    """Cost probe, not a test: the lab's confinement scene (PID servo every ``servo_chunk`` steps) for
+    ``confine_steps`` steps, then its shear scene (card friction, rolling, the stiffness-based step, the card's
+    damping, the lower half at the shear velocity, the servo on) for ``warmup_steps`` + ``shear_steps`` steps, on
+    the packing given (m). No settling criterion, rolling refresh, mass scaling or records. Returns wall time per
+    step (s), particle-steps/s, contacts and time step of the confinement and of the timed shear steps."""
+    Y = load_yade()
+    O = Y.O
+    box, target_force, dt_rayleigh, dt_ref, v_max = _confinement_scene(card, params, centres, radii)
+    chunk = int(params["servo_chunk"])
+    n_sph = len(box.sphere_ids)
+
+    def servo_steps(n_steps, vmax) -> float:
+        t0 = time.perf_counter()
+        done = 0
+        while done < n_steps:
+            n = min(chunk, n_steps - done)
+            vz, _ = box.pid_velocity(target_force, n * O.dt, params["servo_kp"], params["servo_ki"],
+                                     params["servo_kd"], vmax)
+            box.set_top_velocity(vz)
+            run_steps(n)
+            check_finite("probe")
+            done += n
+        return time.perf_counter() - t0
+
+    def stage(wall, steps) -> dict:
+        return {"steps": int(steps), "wall_time_s": wall, "wall_per_step_s": wall / max(steps, 1),
+                "particle_steps_per_s": n_sph * steps / max(wall, 1e-12), "contacts": int(O.interactions.countReal()),
+                "interactions": len(O.interactions), "dt_s": float(O.dt),
+                "normal_stress_kpa": box.top_force() / box.geo["area"] / 1e3}
+
+    confine = stage(servo_steps(int(confine_steps), v_max), confine_steps)
+    _shear_scene(box, card, params, dt_rayleigh)
+    v, _ = shear_velocity(params, box.d50, card["density"])
+    box.set_lower_velocity(v)
+    servo_steps(int(warmup_steps), max(v_max, v))
+    shear = stage(servo_steps(int(shear_steps), max(v_max, v)), shear_steps)
+    box.set_lower_velocity(0.0)
+    return {"particles": n_sph, "d_min_m": float(2 * radii.min()), "rayleigh_dt_s": dt_rayleigh,
+            "confinement_dt_s": dt_ref, "shear_velocity_m_per_s": v, "target_kpa": params["normal_stress_kpa"],
+            "confine": confine, "shear_warmup_steps": int(warmup_steps), "shear": shear,
+            "threads": os.environ.get("OMP_NUM_THREADS")}
