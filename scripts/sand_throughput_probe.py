@@ -7,11 +7,11 @@ The specimen at upscale = source-upscale / tiles (default 1: the unscaled one, 6
 (or generated) specimen at source-upscale, every position and radius divided by ``tiles`` and copied tiles^3
 times (``gradation.tile_packing``): the target size's grain size distribution in the paper's box without its
 hours of generation, with a repeated fabric, so it is good for the cost per step and not for a result. On it,
-``engine.sandshear.throughput_probe`` runs the lab's confinement (the PID servo towards the test's normal stress)
-for ``--confine-steps`` steps, then the lab's shear scene for ``--warmup`` + ``--shear-steps`` steps, and reports
-the wall time per step, particle-steps/s, contacts and the time step. Printed beside it, labelled as an
-EXTRAPOLATION: the shear stage's steps over 8 mm at the probe's last time step, and their wall time at the
-probe's measured cost per step.
+``engine.sandshear.throughput_probe`` runs the lab's confinement (the plate's free travel to the surface, then
+the PID servo towards the test's normal stress for ``--confine-steps`` steps), then the lab's shear scene for
+``--warmup`` + ``--shear-steps`` steps, and reports the wall time per step, particle-steps/s, contacts and the
+time step. Printed beside it, labelled as an EXTRAPOLATION: the shear stage's steps over the test's travel
+(8 mm) at the probe's last time step, and their wall time at the probe's measured cost per step.
 """
 import argparse
 import json
@@ -62,15 +62,16 @@ def main(argv=None):
     u = target["shear_displacement_mm"] * 1e-3
     steps = u / (out["shear_velocity_m_per_s"] * out["shear"]["dt_s"])
     out["extrapolation"] = {"label": "EXTRAPOLATION from the probe's last time step and cost per step",
-                            "shear_steps_8mm": steps, "shear_wall_time_s": steps * out["shear"]["wall_per_step_s"]}
+                            "shear_displacement_mm": target["shear_displacement_mm"], "shear_steps": steps, "shear_wall_time_s": steps * out["shear"]["wall_per_step_s"]}
     out.update(source_upscale=a.source_upscale, tiles=a.tiles, seed=a.seed, material=card_path, set=given)
     for k in ("confine", "shear"):
         s = out[k]
-        print(f"{k}: {s['steps']} steps, {s['wall_per_step_s'] * 1e3:.1f} ms/step, "
+        extra = f" after {s['approach_steps']} steps of free travel" if k == "confine" else ""
+        print(f"{k}: {s['steps']} steps{extra}, {s['wall_per_step_s'] * 1e3:.1f} ms/step, "
               f"{s['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s, {s['contacts']} contacts, dt {s['dt_s']:.3g} s, "
               f"sigma_n {s['normal_stress_kpa']:.1f} kPa")
     e = out["extrapolation"]
-    print(f"EXTRAPOLATION: the 8 mm shear needs {e['shear_steps_8mm']:.0f} steps at dt {out['shear']['dt_s']:.3g} s, "
+    print(f"EXTRAPOLATION: the {e['shear_displacement_mm']:g} mm shear needs {e['shear_steps']:.0f} steps at dt {out['shear']['dt_s']:.3g} s, "
           f"{e['shear_wall_time_s'] / 3600:.2f} h at the probe's cost per step")
     if a.out:
         from yade_lab.fileio import atomic_write_json

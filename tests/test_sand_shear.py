@@ -337,8 +337,8 @@ def test_throughput_probe_runs_the_lab_scenes(tmp_path):
     out = throughput_probe(card, p, c, r, confine_steps=20000, shear_steps=200, warmup_steps=100)
     assert out["particles"] == len(r)
     assert out["confine"]["steps"] == 20000 and out["shear"]["steps"] == 200
-    # ~6 mm of travel at the plate's speed limit, then the servo: at the target after 20,000 steps (~6 s)
-    assert out["confine"]["contacts"] > len(r)
+    # the plate's free travel to the surface, then 20,000 servo steps (~6 s): at the target
+    assert out["confine"]["approach_steps"] > 0 and out["confine"]["contacts"] > len(r)
     assert out["confine"]["normal_stress_kpa"] == pytest.approx(160.0, rel=0.05)
     assert out["confine"]["dt_s"] == pytest.approx(0.3 * out["rayleigh_dt_s"], rel=1e-12)
     assert 0.3 * out["rayleigh_dt_s"] * 0.5 < out["shear"]["dt_s"] <= out["rayleigh_dt_s"] * (1 + 1e-12)

@@ -373,13 +373,19 @@ def _generate(card, params, seed, log):
             log(f"  generate: layer {k + 1}/{n_layers} settled in {O.iter - it0} steps, surface {surface * 1e3:.2f} mm")
     pos = box.positions()
     rr = box.radii()
-    top = np.sort(pos[:, 2] + rr)[-max(1, len(rr) // 50):].mean()
+    top = _surface_height(pos, rr)
     info = {"particles": int(len(rr)), "steps": O.iter, "layers": info_layers, "dt_s": O.dt,
             "surface_height_m": float(top), "escaped": box.escaped(),
             "void_ratio_loose": float(geo["area"] * top / vs - 1.0)}
     if info["escaped"]:
         raise RunFailed("particles_escaped", f"{info['escaped']} spheres left the box during generation")
     return pos, rr, info
+
+
+def _surface_height(centres, radii) -> float:
+    """Surface of a packing (m): the mean top z + r of its highest 2 % of spheres."""
+    top = np.asarray(centres)[:, 2] + np.asarray(radii)
+    return float(np.sort(top)[-max(1, len(top) // 50):].mean())
 
 
 def _prep_key(card, params, seed) -> str:
@@ -650,6 +656,18 @@ def _confinement_scene(card, params, centres, radii):
     return box, target_force, dt_rayleigh, dt_ref, v_max
 
 
+def _approach(box, surface, v_max) -> int:
+    """Free travel of the top plate at ``v_max`` (m/s) down to ``surface`` (m: the mean top of the highest 2 % of
+    the spheres); returns the steps."""
+    gap = box.top_z() - surface
+    if gap <= 0:
+        return 0
+    n = max(1, int(gap / v_max / load_yade().O.dt))
+    box.set_top_velocity(-v_max)
+    run_steps(n)
+    return n
+
+
 def _shear_scene(box, card, params, dt_rayleigh):
     """Shear contacts (card friction, rolling), the stiffness-based step and the card's damping. Returns the
     rolling summary, YADE's eta and the stepper settings (None: fixed step)."""
@@ -683,11 +701,8 @@ def run_sand_shear(card, params, seed, cache_dir=None, log=None, snapshot_base=N
     watch.start("confine")
     box, target_force, dt_rayleigh, dt_ref, v_max = _confinement_scene(card, params, centres, radii)
     d50 = box.d50
-    gap = box.top_z() - prep["surface_height_m"]
     it_approach = O.iter
-    if gap > 0:  # free travel down to the surface (mean top of the highest 2 % of the spheres)
-        box.set_top_velocity(-v_max)
-        run_steps(max(1, int(gap / v_max / O.dt)))
+    _approach(box, prep["surface_height_m"], v_max)
     conv = _servo_until_settled(box, target_force, params, v_max, log)
     conv["approach_steps"] = O.iter - it_approach - conv["steps"]
     h0 = box.top_z()
@@ -923,8 +938,8 @@ def bare_throughput_from_state(path, steps) -> dict:
 
 
 def throughput_probe(card, params, centres, radii, confine_steps, shear_steps, warmup_steps=0) -> dict:
-    """Cost probe, not a test: the lab's confinement scene (PID servo every ``servo_chunk`` steps) for
-    ``confine_steps`` steps, then its shear scene (card friction, rolling, the stiffness-based step, the card's
+    """Cost probe, not a test: the lab's confinement scene (the plate's free travel to the surface, then the PID
+    servo every ``servo_chunk`` steps) for ``confine_steps`` servo steps, then its shear scene (card friction, rolling, the stiffness-based step, the card's
     damping, the lower half at the shear velocity, the servo on) for ``warmup_steps`` + ``shear_steps`` steps, on
     the packing given (m). No settling criterion, rolling refresh, mass scaling or records. Returns wall time per
     step (s), particle-steps/s, contacts and time step of the confinement and of the timed shear steps."""
@@ -953,7 +968,11 @@ def throughput_probe(card, params, centres, radii, confine_steps, shear_steps, w
                 "interactions": len(O.interactions), "dt_s": float(O.dt),
                 "normal_stress_kpa": box.top_force() / box.geo["area"] / 1e3}
 
+    t0 = time.perf_counter()
+    approach = _approach(box, _surface_height(centres, radii), v_max)
+    approach_wall = time.perf_counter() - t0
     confine = stage(servo_steps(int(confine_steps), v_max), confine_steps)
+    confine.update(approach_steps=approach, approach_wall_time_s=approach_wall)
     _shear_scene(box, card, params, dt_rayleigh)
     v, _ = shear_velocity(params, box.d50, card["density"])
     box.set_lower_velocity(v)
