@@ -62,17 +62,18 @@ def main(argv=None):
     u = target["shear_displacement_mm"] * 1e-3
     steps = u / (out["shear_velocity_m_per_s"] * out["shear"]["dt_s"])
     out["extrapolation"] = {"label": "EXTRAPOLATION from the probe's last time step and cost per step",
-                            "shear_displacement_mm": target["shear_displacement_mm"], "shear_steps": steps, "shear_wall_time_s": steps * out["shear"]["wall_per_step_s"]}
+                            "shear_displacement_mm": target["shear_displacement_mm"], "shear_steps": steps,
+                            "shear_wall_time_s": steps * out["shear"]["wall_per_step_s"]}
     out.update(source_upscale=a.source_upscale, tiles=a.tiles, seed=a.seed, material=card_path, set=given)
     for k in ("confine", "shear"):
         s = out[k]
         extra = f" after {s['approach_steps']} steps of free travel" if k == "confine" else ""
         print(f"{k}: {s['steps']} steps{extra}, {s['wall_per_step_s'] * 1e3:.1f} ms/step, "
-              f"{s['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s, {s['contacts']} contacts, dt {s['dt_s']:.3g} s, "
-              f"sigma_n {s['normal_stress_kpa']:.1f} kPa")
+              f"{s['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s, {s['contacts']} contacts, "
+              f"dt {s['dt_s']:.3g} s, sigma_n {s['normal_stress_kpa']:.1f} kPa")
     e = out["extrapolation"]
-    print(f"EXTRAPOLATION: the {e['shear_displacement_mm']:g} mm shear needs {e['shear_steps']:.0f} steps at dt {out['shear']['dt_s']:.3g} s, "
-          f"{e['shear_wall_time_s'] / 3600:.2f} h at the probe's cost per step")
+    print(f"EXTRAPOLATION: the {e['shear_displacement_mm']:g} mm shear needs {e['shear_steps']:.0f} steps at dt "
+          f"{out['shear']['dt_s']:.3g} s, {e['shear_wall_time_s'] / 3600:.2f} h at the probe's cost per step")
     if a.out:
         from yade_lab.fileio import atomic_write_json
         atomic_write_json(a.out, out)

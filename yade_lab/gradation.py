@@ -161,7 +161,7 @@ def tile_packing(centres, radii, box_length, box_width, tiles: int):
     radii m); the count is tiles^3 x the source's. Copies do not overlap when the source lies inside its box.
     For cost probes of fine specimens (scripts/sand_throughput_probe.py), not for results: the fabric repeats."""
     n = int(tiles)
-    if n < 1:
+    if n != tiles or n < 1:
         raise ValueError(f"tile_packing: tiles must be >= 1, got {tiles!r}")
     c = np.asarray(centres, dtype=float) / n
     r = np.asarray(radii, dtype=float) / n

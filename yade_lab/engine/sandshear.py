@@ -939,10 +939,11 @@ def bare_throughput_from_state(path, steps) -> dict:
 
 def throughput_probe(card, params, centres, radii, confine_steps, shear_steps, warmup_steps=0) -> dict:
     """Cost probe, not a test: the lab's confinement scene (the plate's free travel to the surface, then the PID
-    servo every ``servo_chunk`` steps) for ``confine_steps`` servo steps, then its shear scene (card friction, rolling, the stiffness-based step, the card's
-    damping, the lower half at the shear velocity, the servo on) for ``warmup_steps`` + ``shear_steps`` steps, on
-    the packing given (m). No settling criterion, rolling refresh, mass scaling or records. Returns wall time per
-    step (s), particle-steps/s, contacts and time step of the confinement and of the timed shear steps."""
+    servo every ``servo_chunk`` steps) for ``confine_steps`` servo steps, then its shear scene (card friction,
+    rolling, the stiffness-based step, the card's damping, the lower half at the shear velocity, the servo on)
+    for ``warmup_steps`` + ``shear_steps`` steps, on the packing given (m). No settling criterion, rolling refresh,
+    mass scaling or records. Returns wall time per step (s), particle-steps/s, contacts and time step of the
+    confinement and of the timed shear steps."""
     Y = load_yade()
     O = Y.O
     box, target_force, dt_rayleigh, dt_ref, v_max = _confinement_scene(card, params, centres, radii)
