@@ -14,7 +14,6 @@ time step. Printed beside it, labelled as an EXTRAPOLATION: the shear stage's st
 (8 mm) at the probe's last time step, and their wall time at the probe's measured cost per step.
 """
 import argparse
-import json
 import os
 import sys
 
@@ -35,18 +34,13 @@ def main(argv=None):
     a = ap.parse_args(argv)
     if a.tiles < 1:
         ap.error(f"--tiles must be >= 1, got {a.tiles}")
-    from yade_lab.cards import load_card, parse_value
+    from yade_lab.cards import load_card
     from yade_lab.experiments import sand_shear as exp
     from yade_lab.gradation import tile_packing
+    from yade_lab.lab import REPO_ROOT, parse_sets
     from yade_lab.spec import validate_params
-    given = {}
-    for kv in a.set:
-        if "=" not in kv:
-            ap.error(f"--set {kv!r}: expected KEY=VALUE")
-        k, v = kv.split("=", 1)
-        given[k] = parse_value(v)
-    card_path = a.material or os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                                           "materials", "sand-seed001-table3.yaml")
+    given = parse_sets(a.set, source="--set")
+    card_path = a.material or os.path.join(REPO_ROOT, exp.DEFAULT_CARD)
     card = load_card(card_path)
     source = validate_params(exp.PARAMS, dict(given, upscale=a.source_upscale), source="--set")
     target = validate_params(exp.PARAMS, dict(given, upscale=a.source_upscale / a.tiles), source="--set")

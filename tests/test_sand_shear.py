@@ -319,9 +319,8 @@ def test_tile_packing_is_finer_in_the_same_box_without_overlap():
 @pytest.mark.yade
 def test_throughput_probe_runs_the_lab_scenes(tmp_path):
     """The probe confines with the servo and shears with the lab's shear scene: the plate loads the specimen to
-    the target,
-    the shear step is the stiffness-based one (<= Rayleigh), the counts are the steps asked for. It replaces the
-    loaded scene, so it runs after the tests that read the fixture's last scene."""
+    the target, the shear step is the stiffness-based one (<= Rayleigh), the counts are the steps asked for. It
+    replaces the loaded scene, so it runs after the tests that read the fixture's last scene."""
     from yade_lab.cards import load_card
     from yade_lab.experiments import sand_shear as exp
     from yade_lab.spec import validate_params
